@@ -1,0 +1,278 @@
+"""The structural prior of SPEC §2 and the node-feature constants of SPEC §3.
+
+:class:`StructuralPrior` is plain data: matrices, the per-joint quantities they came from and
+their provenance. It is saved as versioned JSON and can be reused without this project's actors
+(e.g. ``prior.P`` as an attention bias in any policy).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from structprior.chain import Chain
+from structprior.errors import StructPriorError
+
+SCHEMA_VERSION = 1
+SYMMETRY_VALUE = 0.1
+#: two range categories need a gap of at least this many degrees between them (SPEC §2, S)
+CATEGORY_GAP_DEG = 10.0
+#: the paper's iiwa constants (Section 3 of the paper, SPEC §1/§3)
+PAPER_LINK_LENGTHS_M = (0.1329, 0.0878, 0.1514, 0.0906, 0.1223, 0.1411, 0.0804)
+PAPER_RANGES_DEG = (170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0)
+PAPER_VELOCITY_BOUND = 1.5
+PAPER_WORKSPACE_SCALE = 1.2
+CUMULATIVE_ANGLE_SCALE = 3.0
+PRESETS = ("urdf", "paper")
+
+
+def adjacency(n: int) -> np.ndarray:
+    """A: chain graph with self-loops, row-normalised (SPEC §2)."""
+    a = np.eye(n) + np.eye(n, k=1) + np.eye(n, k=-1)
+    return a / a.sum(axis=1, keepdims=True)
+
+
+def path_distance(l: np.ndarray) -> np.ndarray:
+    """D_ij = Σ_{k=min(i,j)}^{max(i,j)−1} l_k / max_{u,v}(same) (SPEC §2); l has N entries."""
+    n = len(l)
+    cum = np.concatenate([[0.0], np.cumsum(l[: n - 1])])  # cum[i] = Σ_{k<i} l_k (0-based)
+    raw = np.abs(cum[:, None] - cum[None, :])
+    top = raw.max()
+    if not top > 0:
+        raise StructPriorError(
+            "chain of zero length: all joint origins coincide, so D is undefined; "
+            "pick other --base/--ee links or check the URDF's joint origins"
+        )
+    return raw / top
+
+
+def range_coupling(r: np.ndarray) -> np.ndarray:
+    """C_ij = r_i r_j / r_max² for i ≠ j, C_ii = 0 (SPEC §2)."""
+    c = np.outer(r, r) / np.max(r) ** 2
+    np.fill_diagonal(c, 0.0)
+    return c
+
+
+def range_categories(r: np.ndarray) -> np.ndarray | None:
+    """Split joints into 'large' (1) and 'small' (0) range categories, or None when there is none.
+
+    Rule (ours; the paper names the iiwa's 170°/175° vs 120°): sort the distinct ranges and cut
+    at the widest gap between neighbours; the cut counts only when that gap is at least
+    ``CATEGORY_GAP_DEG``. All-equal ranges (UR arms) give no categories, hence S = 0.
+    """
+    values = np.unique(np.round(r, 6))
+    if len(values) < 2:
+        return None
+    gaps = np.diff(values)
+    k = int(np.argmax(gaps))
+    if gaps[k] < CATEGORY_GAP_DEG:
+        return None
+    return (r > values[k]).astype(int)
+
+
+def symmetry(r: np.ndarray) -> np.ndarray:
+    """S_ij = 0.1 when i ≠ j share a range category, else 0 (SPEC §2)."""
+    cat = range_categories(r)
+    n = len(r)
+    if cat is None:
+        return np.zeros((n, n))
+    s = SYMMETRY_VALUE * (cat[:, None] == cat[None, :]).astype(float)
+    np.fill_diagonal(s, 0.0)
+    return s
+
+
+def node_weights(r: np.ndarray) -> np.ndarray:
+    """w_i = 0.6 + 0.6 (r_i − r_min)/(r_max − r_min), or 1 when all ranges are equal (SPEC §2)."""
+    span = r.max() - r.min()
+    if span <= 1e-9:
+        return np.ones_like(r)
+    return 0.6 + 0.6 * (r - r.min()) / span
+
+
+_ARRAYS = ("lower", "upper", "l", "r", "origins", "A", "D", "C", "S", "P", "w")
+
+
+@dataclass(frozen=True, eq=False)
+class StructuralPrior:
+    """Everything SPEC §2–§3 derives from a chain. Matrices are N×N float64, read-only."""
+
+    joint_names: tuple[str, ...]
+    joint_types: tuple[str, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+    l: np.ndarray  # link lengths, metres (N)
+    r: np.ndarray  # half ranges, degrees (N)
+    origins: np.ndarray  # (N+1, 3) metres
+    A: np.ndarray
+    D: np.ndarray
+    C: np.ndarray
+    S: np.ndarray
+    P: np.ndarray
+    w: np.ndarray
+    velocity_bound: float  # rad/s, node feature q̇ scale and a_max
+    workspace_scale: float  # metres, node feature ρ scale
+    cumulative_angle_scale: float = CUMULATIVE_ANGLE_SCALE
+    source: dict = field(default_factory=dict)  # urdf path, sha256, base, ee, preset, q_ref
+
+    def __post_init__(self) -> None:
+        for name in _ARRAYS:
+            getattr(self, name).setflags(write=False)
+
+    @property
+    def n(self) -> int:
+        return len(self.joint_names)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, StructuralPrior):
+            return NotImplemented
+        for f in fields(self):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            same = np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b
+            if not same:
+                return False
+        return True
+
+    def to_dict(self) -> dict:
+        out = {"schema": "structprior.prior", "schema_version": SCHEMA_VERSION}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = v.tolist() if isinstance(v, np.ndarray) else (list(v) if isinstance(v, tuple) else v)
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "prior") -> StructuralPrior:
+        if not isinstance(d, dict) or d.get("schema") != "structprior.prior":
+            raise StructPriorError(f"{where} is not a structprior prior file (no 'schema': 'structprior.prior')")
+        if d.get("schema_version") != SCHEMA_VERSION:
+            raise StructPriorError(
+                f"{where} has schema version {d.get('schema_version')!r}, this structprior reads "
+                f"version {SCHEMA_VERSION}; rebuild it with `structprior build`"
+            )
+        names = [f.name for f in fields(cls)]
+        missing = [k for k in names if k not in d]
+        if missing:
+            raise StructPriorError(f"{where} lacks fields: {', '.join(missing)}; rebuild it with `structprior build`")
+        kw = {k: d[k] for k in names}
+        try:
+            n = len(kw["joint_names"])
+            for k in _ARRAYS:
+                kw[k] = np.asarray(kw[k], dtype=np.float64)
+            kw["joint_names"] = tuple(str(x) for x in kw["joint_names"])
+            kw["joint_types"] = tuple(str(x) for x in kw["joint_types"])
+            kw["velocity_bound"] = float(kw["velocity_bound"])
+            kw["workspace_scale"] = float(kw["workspace_scale"])
+            kw["cumulative_angle_scale"] = float(kw["cumulative_angle_scale"])
+        except (TypeError, ValueError) as exc:
+            raise StructPriorError(f"{where} has a malformed field ({exc})") from None
+        _check_shapes(kw, n, where)
+        return cls(**kw)
+
+    def save(self, path: str | Path) -> None:
+        """Write JSON atomically (temp file in the same folder, then rename)."""
+        atomic_write_text(path, json.dumps(self.to_dict(), indent=1))
+
+    @classmethod
+    def load(cls, path: str | Path) -> StructuralPrior:
+        p = Path(path)
+        if not p.is_file():
+            raise StructPriorError(f"prior file not found: {p} (make one with `structprior build`)")
+        try:
+            d = json.loads(p.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise StructPriorError(f"{p} is not valid JSON ({exc}); make one with `structprior build`") from None
+        return cls.from_dict(d, where=str(p))
+
+
+def _check_shapes(kw: dict, n: int, where: str) -> None:
+    want = {k: (n,) for k in ("lower", "upper", "l", "r", "w")}
+    want.update({k: (n, n) for k in ("A", "D", "C", "S", "P")})
+    want["origins"] = (n + 1, 3)
+    if len(kw["joint_types"]) != n:
+        raise StructPriorError(f"{where}: {len(kw['joint_types'])} joint types for {n} joints")
+    for k, shape in want.items():
+        if kw[k].shape != shape:
+            raise StructPriorError(f"{where}: field '{k}' has shape {kw[k].shape}, expected {shape} for N = {n}")
+        if not np.all(np.isfinite(kw[k])):
+            raise StructPriorError(f"{where}: field '{k}' holds NaN or inf")
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` so a reader sees the old file or the new one, never half of it."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def chain_reach(chain: Chain) -> float:
+    """Workspace scale for a robot without one: base → o_1 → … → ee path length (metres)."""
+    pts = np.vstack([np.zeros(3), chain.origins])
+    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+
+
+def build_prior(
+    chain: Chain,
+    preset: str = "urdf",
+    velocity_bound: float | None = None,
+    workspace_scale: float | None = None,
+) -> StructuralPrior:
+    """Build the SPEC §2 prior of ``chain``.
+
+    ``preset='urdf'`` takes l and r from the chain; ``preset='paper'`` (7-joint chains only)
+    takes the paper's printed l and r verbatim and the paper's feature constants 1.5 rad/s and
+    1.2 m, so the paper's matrices are reproduced exactly. ``velocity_bound`` defaults to the
+    paper's 1.5 rad/s; ``workspace_scale`` to :func:`chain_reach`.
+    """
+    if preset not in PRESETS:
+        raise StructPriorError(f"unknown preset '{preset}'; known: {', '.join(PRESETS)}")
+    l, r = chain.link_lengths, chain.ranges_deg
+    if preset == "paper":
+        if chain.n != 7:
+            raise StructPriorError(f"the 'paper' preset is the 7-joint iiwa's; this chain has {chain.n} joints")
+        l, r = np.array(PAPER_LINK_LENGTHS_M), np.array(PAPER_RANGES_DEG)
+        velocity_bound = PAPER_VELOCITY_BOUND if velocity_bound is None else velocity_bound
+        workspace_scale = PAPER_WORKSPACE_SCALE if workspace_scale is None else workspace_scale
+    D, C, S = path_distance(l), range_coupling(r), symmetry(r)
+    vb = PAPER_VELOCITY_BOUND if velocity_bound is None else float(velocity_bound)
+    ws = chain_reach(chain) if workspace_scale is None else float(workspace_scale)
+    if not (math.isfinite(vb) and vb > 0 and math.isfinite(ws) and ws > 0):
+        raise StructPriorError(f"velocity bound ({vb}) and workspace scale ({ws}) must be positive")
+    return StructuralPrior(
+        joint_names=chain.names,
+        joint_types=tuple(j.type for j in chain.joints),
+        lower=chain.lower,
+        upper=chain.upper,
+        l=np.asarray(l, dtype=float),
+        r=np.asarray(r, dtype=float),
+        origins=np.array(chain.origins),
+        A=adjacency(chain.n),
+        D=D,
+        C=C,
+        S=S,
+        P=C - D + S,
+        w=node_weights(r),
+        velocity_bound=vb,
+        workspace_scale=ws,
+        source={
+            "urdf": chain.urdf_path,
+            "urdf_sha256": chain.urdf_sha256,
+            "base": chain.base,
+            "ee": chain.ee,
+            "preset": preset,
+            "q_ref": list(chain.q_ref),
+        },
+    )

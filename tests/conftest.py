@@ -1,0 +1,30 @@
+"""Shared test helpers: small synthetic URDFs written to tmp paths."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+
+def urdf_text(joints: list[tuple[str, str, str, str, str]], links: list[str] | None = None, name: str = "t") -> str:
+    """joints: (name, type, parent, child, origin xyz); every revolute/prismatic gets ±1 limits."""
+    names = links or sorted({j[2] for j in joints} | {j[3] for j in joints})
+    body = [f'<link name="{n}"/>' for n in names]
+    for jn, jt, parent, child, xyz in joints:
+        limit = '<limit lower="-1" upper="1" effort="10" velocity="1"/>' if jt in ("revolute", "prismatic") else ""
+        body.append(
+            f'<joint name="{jn}" type="{jt}"><parent link="{parent}"/><child link="{child}"/>'
+            f'<origin xyz="{xyz}" rpy="0 0 0"/><axis xyz="0 0 1"/>{limit}</joint>'
+        )
+    return f'<?xml version="1.0"?>\n<robot name="{name}">\n' + "\n".join(body) + "\n</robot>\n"
+
+
+@pytest.fixture
+def write_urdf(tmp_path: Path):
+    def _write(text: str, name: str = "robot.urdf") -> Path:
+        p = tmp_path / name
+        p.write_text(text)
+        return p
+
+    return _write

@@ -1,0 +1,56 @@
+"""SPEC §1 chain extraction: against Pinocchio (an independent implementation) and on synthetic arms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import robots
+from structprior import extract_chain
+from tests.conftest import urdf_text
+
+
+@pytest.mark.parametrize("name", robots.names())
+def test_link_lengths_match_pinocchio(name):
+    spec = robots.get(name)
+    chain = extract_chain(spec.urdf, ee=spec.ee, base=spec.base, q=spec.home)
+    model = pin.buildModelFromUrdf(str(spec.urdf))
+    data = model.createData()
+    q = pin.neutral(model)
+    for jname, qi in zip(chain.names, spec.home):
+        q[model.joints[model.getJointId(jname)].idx_q] = qi
+    pin.framesForwardKinematics(model, data, q)
+    pts = [data.oMi[model.getJointId(n)].translation for n in chain.names]
+    pts.append(data.oMf[model.getFrameId(spec.ee)].translation)
+    base = data.oMf[model.getFrameId(spec.base)]
+    pts = np.array([base.actInv(p) for p in pts])
+    ref = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    assert np.allclose(chain.link_lengths, ref, atol=1e-9, rtol=0)
+    assert np.allclose(chain.origins, pts, atol=1e-9, rtol=0)
+
+
+def test_any_serial_arm_with_prismatic_and_fixed(write_urdf):
+    text = urdf_text(
+        [
+            ("j1", "revolute", "base", "a", "0 0 0.1"),
+            ("fix", "fixed", "a", "b", "0 0 0.3"),
+            ("j2", "prismatic", "b", "c", "0.2 0 0"),
+            ("j3", "continuous", "c", "tip", "0 0 0.4"),
+        ]
+    )
+    chain = extract_chain(write_urdf(text))
+    assert chain.names == ("j1", "j2", "j3") and chain.base == "base" and chain.ee == "tip"
+    assert np.allclose(chain.link_lengths, [np.hypot(0.3, 0.2), 0.4, 0.0])
+    assert np.allclose(chain.ranges_deg, [np.degrees(1.0), np.degrees(1.0), 180.0])
+
+
+def test_mimic_joints_are_not_nodes():
+    spec = robots.get("panda")
+    chain = extract_chain(spec.urdf, ee="panda_rightfinger")  # finger_joint2 mimics finger_joint1
+    assert chain.n == 7 and "panda_finger_joint2" not in chain.names
+
+
+def test_default_ee_is_deepest_single_leaf():
+    chain = extract_chain(robots.get("iiwa").urdf)
+    assert chain.ee == "lbr_iiwa_link_7" and chain.base == "lbr_iiwa_link_0"
