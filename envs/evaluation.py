@@ -1,0 +1,76 @@
+"""Run any policy on a robot's fixed held-out targets and summarise SPEC §7 metrics (mean ± std).
+
+A policy is ``act(obs) → action`` (a callable or an object with ``act``), optionally with
+``reset(obs)`` called at each episode start. Held-out episode i uses ``reset(seed=HELD_OUT_SEED + i)``;
+training never draws these seeds (training resets are seeded from the run seed, SPEC §5 seeds < 10⁴).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+
+import numpy as np
+
+from envs.metrics import EpisodeRecorder
+from envs.tracking_env import TrackingEnv
+
+HELD_OUT_SEED = 1_000_000
+STABILITY_LEVELS = (0.05, 0.10, 0.15, 0.20, 0.25)
+
+
+def _act_fn(policy) -> Callable[[np.ndarray], np.ndarray]:
+    return policy.act if hasattr(policy, "act") else policy
+
+
+def run_episode(env: TrackingEnv, policy, seed: int, init_noise_std: float = 0.0) -> EpisodeRecorder:
+    act = _act_fn(policy)
+    rec = EpisodeRecorder(env.n)
+    obs, info = env.reset(seed=seed, options={"init_noise_std": init_noise_std})
+    if hasattr(policy, "reset"):
+        policy.reset(obs)
+    rec.reset(obs, info)
+    done = False
+    while not done:
+        a = act(obs)
+        obs, r, term, trunc, info = env.step(a)
+        rec.step(a, obs, r, info)
+        done = term or trunc
+    return rec
+
+
+def summarize(rows: Iterable[dict[str, float]]) -> dict[str, dict[str, float]]:
+    """{metric: {mean, std}} over episodes; NaN entries (time to success when never) are skipped."""
+    rows = list(rows)
+    out = {}
+    for k in rows[0]:
+        v = np.array([r[k] for r in rows], dtype=float)
+        v = v[~np.isnan(v)]
+        out[k] = {"mean": float(v.mean()) if len(v) else math.nan, "std": float(v.std()) if len(v) else math.nan}
+    return out
+
+
+def evaluate_policy(
+    env: TrackingEnv, policy, episodes: int = 20, init_noise_std: float = 0.0, seed0: int = HELD_OUT_SEED
+) -> tuple[dict[str, dict[str, float]], list[dict[str, float]]]:
+    rows = [run_episode(env, policy, seed0 + i, init_noise_std).metrics() for i in range(episodes)]
+    return summarize(rows), rows
+
+
+def stability_study(
+    env: TrackingEnv, policy, episodes: int = 20, levels: Iterable[float] = STABILITY_LEVELS
+) -> dict[float, dict[str, dict[str, float]]]:
+    """SPEC §7: the same held-out targets at each initial joint perturbation σ_q."""
+    return {float(s): evaluate_policy(env, policy, episodes, init_noise_std=s)[0] for s in levels}
+
+
+def format_table(summaries: dict[str, dict[str, dict[str, float]]]) -> str:
+    """Metric rows × policy columns, 'mean ± std'."""
+    names = list(summaries)
+    metrics = list(next(iter(summaries.values())))
+    head = f"{'metric':<20}" + "".join(f"{n:>24}" for n in names)
+    lines = [head, "-" * len(head)]
+    for m in metrics:
+        cells = "".join(f"{summaries[n][m]['mean']:>13.4f} ± {summaries[n][m]['std']:<8.4f}" for n in names)
+        lines.append(f"{m:<20}{cells}")
+    return "\n".join(lines)

@@ -1,0 +1,121 @@
+"""SPEC §7 metrics as pure functions of recorded arrays, and the recorder that collects them.
+
+Arrays of one episode of T control steps: ``p_ee`` and ``p_ref`` are (T+1, 3) with row 0 the
+reset state (p_ref(0) = p_0), ``rewards`` (T,), ``actions`` (T, N), ``goal`` (3,).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+SUCCESS_THRESHOLD = 0.05
+
+
+def distance_to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance of each row of ``p`` to the segment a–b."""
+    ab = b - a
+    denom = float(ab @ ab)
+    s = np.zeros(len(p)) if denom == 0 else np.clip((p - a) @ ab / denom, 0.0, 1.0)
+    return np.linalg.norm(p - (a + s[:, None] * ab), axis=1)
+
+
+def episode_metrics(
+    p_ee: np.ndarray,
+    p_ref: np.ndarray,
+    goal: np.ndarray,
+    rewards: np.ndarray,
+    actions: np.ndarray,
+    threshold: float = SUCCESS_THRESHOLD,
+) -> dict[str, float]:
+    """Per-episode metrics of SPEC §7. Steps are counted from 1 (the state after action 1).
+
+    ``time_to_success`` is NaN when the episode never comes within ``threshold`` of the goal.
+    """
+    d = np.linalg.norm(p_ee[1:] - goal, axis=1)
+    hit = np.flatnonzero(d < threshold)
+    track = np.linalg.norm(p_ee[1:] - p_ref[1:], axis=1)
+    steps = np.diff(p_ee, axis=0)
+    da = np.diff(actions, axis=0)
+    return {
+        "return": float(np.sum(rewards)),
+        "success": float(len(hit) > 0),
+        "time_to_success": float(hit[0] + 1) if len(hit) else math.nan,
+        "min_distance": float(d.min()),
+        "rmse": float(np.sqrt(np.mean(track**2))),
+        "max_deviation": float(distance_to_segment(p_ee, p_ee[0], goal).max()),
+        "end_point_error": float(d[-1]),
+        "path_length": float(np.linalg.norm(steps, axis=1).sum()),
+        "action_smoothness": float(np.linalg.norm(da, axis=1).mean()) if len(da) else 0.0,
+    }
+
+
+def stability_metrics(p_ee: np.ndarray, p_ref: np.ndarray, threshold: float = SUCCESS_THRESHOLD) -> dict[str, float]:
+    """SPEC §7 stability study metrics: e_k = p_ee(k) − p_ref(k), V = ||e_k||², k = 0..T.
+
+    negative-dV ratio: share of k in 0..T−1 with V(k+1) < V(k). Recovery step: the first k after
+    which ||e_j|| < threshold for all j ≥ k (T when the final error is not below it).
+    """
+    e = np.linalg.norm(p_ee - p_ref, axis=1)
+    V = e**2
+    T = len(e) - 1
+    above = np.flatnonzero(e >= threshold)
+    if len(above) == 0:
+        recovery = 0
+    elif above[-1] == T:
+        recovery = T
+    else:
+        recovery = int(above[-1] + 1)
+    return {
+        "negative_dV_ratio": float(np.mean(np.diff(V) < 0)),
+        "final_error": float(e[-1]),
+        "recovery_step": float(recovery),
+        "stability_success": float(e[-1] < threshold),
+    }
+
+
+class EpisodeRecorder:
+    """Collects what the metrics need, one ``reset`` and T ``step`` calls per episode."""
+
+    def __init__(self, n_joints: int):
+        self.n = n_joints
+        self.p_ee: list[np.ndarray] = []
+        self.p_ref: list[np.ndarray] = []
+        self.q: list[np.ndarray] = []
+        self.rewards: list[float] = []
+        self.actions: list[np.ndarray] = []
+        self.goal = np.zeros(3)
+
+    def reset(self, obs: np.ndarray, info: dict) -> None:
+        n = self.n
+        self.__init__(n)
+        self.goal = np.asarray(obs[2 * n + 3 : 2 * n + 6], dtype=float)
+        self._add(obs, info)
+
+    def _add(self, obs: np.ndarray, info: dict) -> None:
+        n = self.n
+        self.q.append(np.asarray(obs[:n], dtype=float))
+        self.p_ee.append(np.asarray(obs[2 * n : 2 * n + 3], dtype=float))
+        self.p_ref.append(np.asarray(info["p_ref"], dtype=float))
+
+    def step(self, action: np.ndarray, obs: np.ndarray, reward: float, info: dict) -> None:
+        self.actions.append(np.asarray(action, dtype=float))
+        self.rewards.append(float(reward))
+        self._add(obs, info)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {
+            "p_ee": np.array(self.p_ee),
+            "p_ref": np.array(self.p_ref),
+            "q": np.array(self.q),
+            "goal": self.goal,
+            "rewards": np.array(self.rewards),
+            "actions": np.array(self.actions).reshape(-1, self.n),
+        }
+
+    def metrics(self) -> dict[str, float]:
+        a = self.arrays()
+        out = episode_metrics(a["p_ee"], a["p_ref"], a["goal"], a["rewards"], a["actions"])
+        out.update(stability_metrics(a["p_ee"], a["p_ref"]))
+        return out

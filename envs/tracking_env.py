@@ -1,0 +1,196 @@
+"""The trajectory-tracking task of SPEC §6 as a Gymnasium environment over real PyBullet physics.
+
+Observation (float32, 2N+6): s = [q, q̇, p_ee, g]. Action: N joint-velocity targets, clipped to
+±a_max and applied with VELOCITY_CONTROL under the URDF effort limit. One control step = 10
+physics steps of 1/240 s. Every episode lasts 200 control steps and ends *truncated* (unless
+``terminate_on_success``). Reward (SPEC §6): r = 0.3 r_goal + 0.4 r_track + 0.3 r_success.
+Targets are reachable by construction (FK of a random in-limits configuration, kept when
+inside the robot's target box), drawn from ``self.np_random``, so ``reset(seed=…)`` fixes them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import gymnasium as gym
+import numpy as np
+import pybullet
+from pybullet_utils import bullet_client
+
+import robots
+from envs.config import TaskConfig
+from envs.kinematics import PinocchioArm
+from structprior.chain import Chain, extract_chain
+
+TARGET_BATCH = 256
+
+
+def reward_terms(p_ee: np.ndarray, p_ref: np.ndarray, goal: np.ndarray, cfg: TaskConfig) -> tuple[float, dict]:
+    """SPEC §6 reward and its parts, for one state."""
+    d = float(np.linalg.norm(p_ee - goal))
+    r_goal = -math.tanh(d) + math.exp(-cfg.goal_exp_scale * d)
+    r_track = math.exp(-cfg.track_exp_scale * float(np.linalg.norm(p_ee - p_ref)))
+    r_success = float(d < cfg.success_threshold)
+    r = cfg.w_goal * r_goal + cfg.w_track * r_track + cfg.w_success * r_success
+    return r, {"r_goal": r_goal, "r_track": r_track, "r_success": r_success, "distance": d}
+
+
+def reference_point(p0: np.ndarray, goal: np.ndarray, t: int, horizon: int) -> np.ndarray:
+    """p_ref(t) = p_0 + min(t/T, 1)(g − p_0) (SPEC §6)."""
+    return p0 + min(t / horizon, 1.0) * (goal - p0)
+
+
+class TrackingEnv(gym.Env):
+    """Track a straight line from the initial end-effector position to a reachable target."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 24}
+
+    def __init__(
+        self,
+        robot: str | robots.RobotSpec = "iiwa",
+        config: TaskConfig | None = None,
+        render_mode: str | None = None,
+        **overrides,
+    ):
+        self.spec_robot = robots.get(robot) if isinstance(robot, str) else robot
+        self.cfg = replace(config or TaskConfig(), **overrides)
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        s = self.spec_robot
+        self.chain: Chain = extract_chain(s.urdf, ee=s.ee, base=s.base, q=s.home)
+        self.n = self.chain.n
+        self.a_max = float(s.velocity_bound)
+        self.kin = PinocchioArm(str(s.urdf), self.chain)
+        self.home = np.asarray(s.home, dtype=float)
+        self.lower, self.upper = self.chain.lower, self.chain.upper
+        self.box_low, self.box_high = _check_box(s)
+        self._check_reachable()
+        self.action_space = gym.spaces.Box(-self.a_max, self.a_max, (self.n,), dtype=np.float32)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (2 * self.n + 6,), dtype=np.float32)
+        self._client: bullet_client.BulletClient | None = None
+        self._connect()
+        self.t = 0
+        self.goal = np.zeros(3)
+        self.p0 = np.zeros(3)
+
+    # --- simulator -------------------------------------------------------------------------
+    def _connect(self) -> None:
+        c = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        for d in self.spec_robot.package_dirs:
+            c.setAdditionalSearchPath(str(d))
+        c.setTimeStep(self.cfg.time_step)
+        c.setGravity(0, 0, self.cfg.gravity)
+        self.body = c.loadURDF(str(self.spec_robot.urdf), useFixedBase=True)
+        names = {c.getJointInfo(self.body, i)[1].decode(): i for i in range(c.getNumJoints(self.body))}
+        links = {c.getJointInfo(self.body, i)[12].decode(): i for i in range(c.getNumJoints(self.body))}
+        self.joint_ids = [names[n] for n in self.chain.names]
+        self.other_ids = [i for i in names.values() if i not in self.joint_ids]
+        self.ee_link = links[self.chain.ee]
+        self.forces = [j.effort if j.effort else self.cfg.default_force for j in self.chain.joints]
+        self._client = c
+
+    def _read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        c = self._client
+        states = c.getJointStates(self.body, self.joint_ids)
+        q = np.array([s[0] for s in states])
+        qd = np.array([s[1] for s in states])
+        # index 4 is the URDF link frame; index 0 would be the link's centre of mass
+        p = np.array(c.getLinkState(self.body, self.ee_link, computeForwardKinematics=True)[4])
+        return q, qd, p
+
+    def _obs(self, q, qd, p) -> np.ndarray:
+        return np.concatenate([q, qd, p, self.goal]).astype(np.float32)
+
+    # --- targets ---------------------------------------------------------------------------
+    def _in_box(self, p: np.ndarray) -> bool:
+        return bool(np.all(p >= self.box_low) and np.all(p <= self.box_high))
+
+    def _sample_target(self, rng: np.random.Generator) -> np.ndarray:
+        for _ in range(math.ceil(self.cfg.max_target_tries / TARGET_BATCH)):
+            for q in rng.uniform(self.lower, self.upper, size=(TARGET_BATCH, self.n)):
+                p = self.kin.fk(q)
+                if self._in_box(p):
+                    return p
+        raise RuntimeError(
+            f"no reachable target in {self.spec_robot.name}'s target box after {self.cfg.max_target_tries} tries"
+        )
+
+    def _check_reachable(self) -> None:
+        try:
+            self._sample_target(np.random.default_rng(0))
+        except RuntimeError:
+            raise ValueError(
+                f"target box {tuple(self.box_low)}–{tuple(self.box_high)} of robot '{self.spec_robot.name}' "
+                f"is unreachable (no in-limits configuration lands inside it); choose a box in the workspace"
+            ) from None
+
+    # --- Gymnasium API ---------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        options = options or {}
+        sigma = float(options.get("init_noise_std", self.cfg.init_noise_std))
+        q0 = self.home + (rng.normal(0.0, sigma, self.n) if sigma > 0 else 0.0)
+        q0 = np.clip(q0, self.lower, self.upper)
+        self.goal = np.asarray(options["goal"], dtype=float) if "goal" in options else self._sample_target(rng)
+        c = self._client
+        for jid, qi in zip(self.joint_ids, q0):
+            c.resetJointState(self.body, jid, qi, 0.0)
+        for jid in self.other_ids:  # grippers etc.: back to 0 so episodes are reproducible
+            c.resetJointState(self.body, jid, 0.0, 0.0)
+        c.setJointMotorControlArray(
+            self.body, self.joint_ids, pybullet.VELOCITY_CONTROL, targetVelocities=[0.0] * self.n, forces=self.forces
+        )
+        self.t = 0
+        q, qd, p = self._read()
+        self.p0 = p
+        info = {"p_ref": p.copy(), "distance": float(np.linalg.norm(p - self.goal)), "is_success": False}
+        return self._obs(q, qd, p), info
+
+    def step(self, action):
+        a = np.asarray(action, dtype=float)
+        if a.shape != (self.n,):
+            raise ValueError(f"action must have shape ({self.n},), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action holds NaN or inf: {a}")
+        a = np.clip(a, -self.a_max, self.a_max)
+        c = self._client
+        c.setJointMotorControlArray(
+            self.body, self.joint_ids, pybullet.VELOCITY_CONTROL, targetVelocities=a.tolist(), forces=self.forces
+        )
+        for _ in range(self.cfg.physics_steps):
+            c.stepSimulation()
+        self.t += 1
+        q, qd, p = self._read()
+        p_ref = reference_point(self.p0, self.goal, self.t, self.cfg.reference_horizon)
+        reward, parts = reward_terms(p, p_ref, self.goal, self.cfg)
+        success = parts["r_success"] > 0
+        terminated = bool(self.cfg.terminate_on_success and success)
+        truncated = self.t >= self.cfg.episode_steps and not terminated
+        info = {"p_ref": p_ref, "distance": parts["distance"], "is_success": success, "t": self.t}
+        return self._obs(q, qd, p), float(reward), terminated, truncated, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        c = self._client
+        view = c.computeViewMatrixFromYawPitchRoll([0.3, 0, 0.4], 1.8, 50, -25, 0, 2)
+        proj = c.computeProjectionMatrixFOV(60, 4 / 3, 0.05, 10)
+        w, h, rgba, _, _ = c.getCameraImage(320, 240, view, proj, renderer=pybullet.ER_TINY_RENDERER)
+        return np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3]
+
+    def close(self):
+        if self._client is not None:
+            self._client.disconnect()
+            self._client = None
+
+
+def _check_box(spec: robots.RobotSpec) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = np.asarray(spec.target_low, dtype=float), np.asarray(spec.target_high, dtype=float)
+    if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise ValueError(f"target box of robot '{spec.name}' must be two finite 3-vectors, got {lo}, {hi}")
+    if np.any(lo >= hi):
+        raise ValueError(f"target box of robot '{spec.name}' is empty: low {tuple(lo)} is not below high {tuple(hi)}")
+    return lo, hi

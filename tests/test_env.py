@@ -1,0 +1,152 @@
+"""SPEC §6 task in PyBullet: Gymnasium API, FK agreement with Pinocchio, reward, reproducibility."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pinocchio as pin
+import pybullet
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import envs
+import robots
+from envs import TaskConfig, TrackingEnv
+from envs.tracking_env import reward_terms
+
+ROBOTS = robots.names()
+
+
+@pytest.fixture(scope="module", params=ROBOTS)
+def env(request):
+    e = TrackingEnv(request.param)
+    yield e
+    e.close()
+
+
+def test_check_env_passes(env):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # advice about unbounded obs / unnormalised actions
+        check_env(env, skip_render_check=True)
+
+
+def test_gymnasium_make_and_render():
+    e = gym.make(envs.ENV_ID, robot="iiwa", render_mode="rgb_array")
+    e.reset(seed=0)
+    img = e.render()
+    assert img.shape == (240, 320, 3) and img.dtype == np.uint8 and img.std() > 0
+    e.close()
+
+
+def _independent_fk(spec: robots.RobotSpec, names, q) -> np.ndarray:
+    model = pin.buildModelFromUrdf(str(spec.urdf))
+    data = model.createData()
+    full = pin.neutral(model)
+    for n, qi in zip(names, q):
+        full[model.joints[model.getJointId(n)].idx_q] = qi
+    pin.framesForwardKinematics(model, data, full)
+    return data.oMf[model.getFrameId(spec.ee)].translation
+
+
+def test_observed_ee_equals_pinocchio_fk(env):
+    rng = np.random.default_rng(0)
+    errs = []
+    for i in range(10):
+        obs, _ = env.reset(seed=i, options={"init_noise_std": 0.4})
+        for _ in range(5):  # 10 × 5 = 50 states
+            obs, *_ = env.step(rng.uniform(-env.a_max, env.a_max, env.n))
+            p_pin = _independent_fk(env.spec_robot, env.chain.names, obs[: env.n].astype(float))
+            errs.append(np.abs(p_pin - obs[2 * env.n : 2 * env.n + 3]).max())
+    assert max(errs) < 1e-6
+
+
+def _rollout(e: TrackingEnv, seed: int):
+    obs, _ = e.reset(seed=seed, options={"init_noise_std": 0.1})
+    rng = np.random.default_rng(seed)
+    out, flags = [obs], []
+    for _ in range(e.cfg.episode_steps):
+        obs, r, term, trunc, _ = e.step(rng.uniform(-1, 1, e.n))
+        out.append(obs)
+        flags.append((term, trunc))
+    return np.array(out), flags
+
+
+def test_same_seed_same_episode_and_truncation_at_200():
+    a_env, b_env = TrackingEnv("iiwa"), TrackingEnv("iiwa")  # two clients in one process
+    a, flags = _rollout(a_env, 7)
+    b_env.reset(seed=99)
+    b, _ = _rollout(b_env, 7)
+    assert np.array_equal(a, b)
+    assert flags[-1] == (False, True) and all(f == (False, False) for f in flags[:-1])
+    c, _ = _rollout(a_env, 8)
+    assert not np.array_equal(a[0, -3:], c[0, -3:])  # another seed, another target
+    client = a_env._client
+    a_env.close()
+    b_env.close()
+    with pytest.raises(pybullet.error, match="Not connected"):
+        client.getNumJoints(0)
+
+
+def test_reward_of_constructed_state():
+    cfg = TaskConfig()
+    p, g, pr = np.array([0.5, 0.0, 0.5]), np.array([0.5, 0.0, 0.53]), np.array([0.5, 0.01, 0.5])
+    d = 0.03
+    hand = 0.3 * (-math.tanh(d) + math.exp(-10 * d)) + 0.4 * math.exp(-5 * 0.01) + 0.3 * 1.0
+    assert reward_terms(p, pr, g, cfg)[0] == pytest.approx(hand, abs=1e-12)
+    far = np.array([0.9, 0.0, 0.5])
+    hand_far = 0.3 * (-math.tanh(0.4) + math.exp(-4.0)) + 0.4 * math.exp(-5 * math.hypot(0.4, 0.01))
+    assert reward_terms(far, pr, np.array([0.5, 0.0, 0.5]), cfg)[0] == pytest.approx(hand_far, abs=1e-12)
+
+
+def test_env_reward_follows_formula_along_an_episode():
+    e = TrackingEnv("iiwa")
+    goal = np.array([0.6, 0.1, 0.4])
+    obs, _ = e.reset(seed=0, options={"goal": goal})
+    p0 = obs[14:17].astype(float)
+    for t in range(1, 4):
+        obs, r, *_, info = e.step(np.full(7, 0.3))
+        p = obs[14:17].astype(float)
+        p_ref = p0 + (t / 200) * (goal - p0)
+        d = np.linalg.norm(p - goal)
+        hand = 0.3 * (-math.tanh(d) + math.exp(-10 * d)) + 0.4 * math.exp(-5 * np.linalg.norm(p - p_ref))
+        assert r == pytest.approx(hand, abs=1e-6) and np.allclose(info["p_ref"], p_ref, atol=1e-7)
+    e.close()
+
+
+def test_terminate_on_success_opt_in():
+    e = TrackingEnv("iiwa", terminate_on_success=True)
+    obs, _ = e.reset(seed=0)
+    goal = obs[14:17].astype(float)  # the start is the goal: d < 5 cm at once
+    e.reset(seed=0, options={"goal": goal})
+    _, _, term, trunc, info = e.step(np.zeros(7))
+    assert term and not trunc and info["is_success"]
+    e.close()
+
+
+def test_bad_actions_are_value_errors():
+    e = TrackingEnv("ur5")
+    e.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        e.step(np.zeros(5))
+    with pytest.raises(ValueError, match="NaN"):
+        e.step(np.array([0, 0, np.nan, 0, 0, 0]))
+    with pytest.raises(ValueError, match="NaN"):
+        e.step(np.array([0, 0, np.inf, 0, 0, 0]))
+    e.close()
+
+
+def test_bad_robot_and_target_boxes():
+    with pytest.raises(KeyError, match="iiwa, panda, ur5"):
+        TrackingEnv("kuka")
+    spec = robots.get("iiwa")
+    from dataclasses import replace
+
+    with pytest.raises(ValueError, match="empty"):
+        TrackingEnv(replace(spec, target_low=(0.8, 0, 0), target_high=(0.4, 1, 1)))
+    with pytest.raises(ValueError, match="finite"):
+        TrackingEnv(replace(spec, target_low=(0, 0, float("nan"))))
+    with pytest.raises(ValueError, match="unreachable"):
+        TrackingEnv(replace(spec, target_low=(3.0, 3.0, 3.0), target_high=(4.0, 4.0, 4.0)), max_target_tries=2000)

@@ -1,0 +1,62 @@
+"""SPEC §7 metrics on synthetic trajectories whose answers are known by hand."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from envs.metrics import EpisodeRecorder, episode_metrics, stability_metrics
+
+
+def line(xs, y=0.0):
+    return np.array([[x, y, 0.0] for x in xs])
+
+
+def test_episode_metrics_by_hand():
+    # goal at x = 1; the ee moves 0 → 0.3 → 0.6 → 0.97 → 0.97 while 0.1 off the reference in y
+    p_ref = line([0.0, 0.25, 0.5, 0.75, 1.0])
+    p_ee = np.array([[0.0, 0.0, 0], [0.3, 0.1, 0], [0.6, 0.1, 0], [0.97, 0.1, 0], [0.97, 0.0, 0]])
+    goal = np.array([1.0, 0.0, 0.0])
+    actions = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [1.0, 1.0]])
+    m = episode_metrics(p_ee, p_ref, goal, np.array([1.0, 2.0, 3.0, 4.0]), actions)
+    assert m["return"] == 10.0
+    assert m["success"] == 1.0 and m["time_to_success"] == 4.0  # d = 0.104 at step 3, 0.03 at step 4
+    assert m["min_distance"] == pytest.approx(0.03)
+    e = [math.hypot(0.05, 0.1), math.hypot(0.1, 0.1), math.hypot(0.22, 0.1), 0.03]
+    assert m["rmse"] == pytest.approx(math.sqrt(sum(v * v for v in e) / 4))
+    assert m["max_deviation"] == pytest.approx(0.1)
+    assert m["end_point_error"] == pytest.approx(0.03)
+    assert m["path_length"] == pytest.approx(math.hypot(0.3, 0.1) + 0.3 + 0.37 + 0.1)
+    assert m["action_smoothness"] == pytest.approx((1 + 1 + 0) / 3)
+
+
+def test_failure_has_nan_time_to_success():
+    p = line([0.0, 0.1, 0.2])
+    m = episode_metrics(p, p, np.array([1.0, 0, 0]), np.zeros(2), np.zeros((2, 3)))
+    assert m["success"] == 0.0 and math.isnan(m["time_to_success"])
+    assert m["rmse"] == 0.0 and m["min_distance"] == pytest.approx(0.8)
+
+
+def test_stability_metrics_by_hand():
+    p_ref = line([0.0] * 6)
+    errs = [0.0, 0.08, 0.06, 0.07, 0.03, 0.01]  # V falls at k = 1→2, 3→4, 4→5
+    p_ee = line(errs)
+    s = stability_metrics(p_ee, p_ref)
+    assert s["negative_dV_ratio"] == pytest.approx(3 / 5)
+    assert s["final_error"] == pytest.approx(0.01)
+    assert s["recovery_step"] == 4.0 and s["stability_success"] == 1.0
+    s = stability_metrics(line([0.0, 0.01, 0.06]), line([0.0] * 3))
+    assert s["recovery_step"] == 2.0 and s["stability_success"] == 0.0
+
+
+def test_recorder_collects_what_metrics_need():
+    rec = EpisodeRecorder(1)
+    obs = lambda q, p: np.array([q, 0.0, p, 0.0, 0.0, 1.0, 0.0, 0.0])  # noqa: E731  n = 1
+    rec.reset(obs(0.0, 0.0), {"p_ref": np.zeros(3)})
+    rec.step(np.array([0.5]), obs(0.1, 0.5), 1.0, {"p_ref": np.array([0.5, 0, 0])})
+    rec.step(np.array([0.5]), obs(0.2, 0.98), 2.0, {"p_ref": np.array([1.0, 0, 0])})
+    m = rec.metrics()
+    assert m["return"] == 3.0 and m["success"] == 1.0 and m["time_to_success"] == 2.0
+    assert m["rmse"] == pytest.approx(math.sqrt(0.02**2 / 2))
