@@ -21,6 +21,7 @@ class TaskConfig:
     gravity: float = -9.81
     init_noise_std: float = 0.0  # σ_q of the initial joint perturbation (stability study), rad
     terminate_on_success: bool = False
+    min_target_distance: float = 0.10  # m from the home end-effector position (ours: no trivial episodes)
     max_target_tries: int = 20000  # FK samples before the target box is declared unreachable
 
     @property

@@ -5,7 +5,8 @@ Observation (float32, 2N+6): s = [q, q̇, p_ee, g]. Action: N joint-velocity tar
 physics steps of 1/240 s. Every episode lasts 200 control steps and ends *truncated* (unless
 ``terminate_on_success``). Reward (SPEC §6): r = 0.3 r_goal + 0.4 r_track + 0.3 r_success.
 Targets are reachable by construction (FK of a random in-limits configuration, kept when
-inside the robot's target box), drawn from ``self.np_random``, so ``reset(seed=…)`` fixes them.
+inside the robot's target box and at least ``min_target_distance`` = 10 cm from the home
+end-effector position, so no episode is won at step 1), drawn from ``self.np_random``, so ``reset(seed=…)`` fixes them.
 """
 
 from __future__ import annotations
@@ -66,6 +67,7 @@ class TrackingEnv(gym.Env):
         self.home = np.asarray(s.home, dtype=float)
         self.lower, self.upper = self.chain.lower, self.chain.upper
         self.box_low, self.box_high = _check_box(s)
+        self.home_ee = self.kin.fk(self.home)
         self._check_reachable()
         self.action_space = gym.spaces.Box(-self.a_max, self.a_max, (self.n,), dtype=np.float32)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (2 * self.n + 6,), dtype=np.float32)
@@ -105,7 +107,8 @@ class TrackingEnv(gym.Env):
 
     # --- targets ---------------------------------------------------------------------------
     def _in_box(self, p: np.ndarray) -> bool:
-        return bool(np.all(p >= self.box_low) and np.all(p <= self.box_high))
+        far_enough = np.linalg.norm(p - self.home_ee) >= self.cfg.min_target_distance
+        return bool(far_enough and np.all(p >= self.box_low) and np.all(p <= self.box_high))
 
     def _sample_target(self, rng: np.random.Generator) -> np.ndarray:
         for _ in range(math.ceil(self.cfg.max_target_tries / TARGET_BATCH)):

@@ -1,0 +1,236 @@
+"""The four actors of SPEC §4. Each maps s (B, 2N+6) → a ∈ [−a_max, a_max]^N and is built from a
+:class:`StructuralPrior`, so it works for any N.
+
+MLP      flat state → 256 → 256 → N
+GNN      node features → node MLP → 2 gated message-passing layers → readout → head
+Trans.   node features → d = 128 + sinusoidal PE → 2 Pre-LN encoder layers (no bias) → readout
+GT       GNN stage → d = 128 + PE → 2 Pre-LN layers with B_h = α_h P + tanh(Δ_h) and node
+         weights w → gated fusion with the GNN features → readout → head
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from agents.config import NetConfig
+from structprior.nn import NodeFeatureEncoder, StructuralAttentionBias
+from structprior.prior import StructuralPrior
+
+
+def sinusoidal_encoding(n: int, d: int) -> torch.Tensor:
+    pos = torch.arange(n, dtype=torch.float32)[:, None]
+    freq = torch.exp(torch.arange(0, d, 2, dtype=torch.float32) * (-math.log(10000.0) / d))
+    pe = torch.zeros(n, d)
+    pe[:, 0::2] = torch.sin(pos * freq)
+    pe[:, 1::2] = torch.cos(pos * freq)
+    return pe
+
+
+class ReadoutHead(nn.Module):
+    """[mean_i f_i ‖ max_i f_i] → 256 (ELU) → N, then a_max · tanh (SPEC §4)."""
+
+    def __init__(self, d: int, hidden: int, n: int, a_max: float):
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Linear(2 * d, hidden), nn.ELU(), nn.Linear(hidden, n))
+        self.a_max = a_max
+
+    def forward(self, f: torch.Tensor) -> torch.Tensor:
+        pooled = torch.cat([f.mean(dim=1), f.amax(dim=1)], dim=-1)
+        return self.a_max * torch.tanh(self.mlp(pooled))
+
+
+class GatedGraphLayer(nn.Module):
+    """m = W_m (A h); z = σ(W_z [h ‖ m]); h ← LN(z ⊙ h + (1 − z) ⊙ m)."""
+
+    def __init__(self, d: int):
+        super().__init__()
+        self.w_m = nn.Linear(d, d)
+        self.w_z = nn.Linear(2 * d, d)
+        self.norm = nn.LayerNorm(d)
+
+    def forward(self, h: torch.Tensor, A: torch.Tensor) -> torch.Tensor:
+        m = self.w_m(A @ h)
+        z = torch.sigmoid(self.w_z(torch.cat([h, m], dim=-1)))
+        return self.norm(z * h + (1 - z) * m)
+
+
+class GraphEncoder(nn.Module):
+    """Node features → node MLP (2 layers, LeakyReLU) → gated layers over the row-normalised A."""
+
+    def __init__(self, prior: StructuralPrior, in_dim: int, d: int, layers: int):
+        super().__init__()
+        self.register_buffer("A", torch.tensor(prior.A.copy(), dtype=torch.float32))
+        self.node_mlp = nn.Sequential(nn.Linear(in_dim, d), nn.LeakyReLU(), nn.Linear(d, d), nn.LeakyReLU())
+        self.layers = nn.ModuleList(GatedGraphLayer(d) for _ in range(layers))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.node_mlp(x)
+        for layer in self.layers:
+            h = layer(h, self.A)
+        return h
+
+
+class EncoderLayer(nn.Module):
+    """Pre-LN encoder layer: x + w ⊙ O(Attn(LN x; bias)), then x + FFN(LN x).
+
+    Attention is softmax(Q_h K_hᵀ/√d_h + B_h) V_h for all heads in one fused
+    ``scaled_dot_product_attention`` call, the bias passed as a float mask. ``node_weight``
+    (w_i) scales node i's attention output after the output projection, before the residual.
+    """
+
+    def __init__(self, d: int, heads: int, ff: int):
+        super().__init__()
+        self.heads, self.d_head = heads, d // heads
+        self.norm1, self.norm2 = nn.LayerNorm(d), nn.LayerNorm(d)
+        self.qkv = nn.Linear(d, 3 * d)
+        self.out = nn.Linear(d, d)
+        self.ff = nn.Sequential(nn.Linear(d, ff), nn.LeakyReLU(), nn.Linear(ff, d))
+
+    def split_heads(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        b, n, _ = x.shape
+        qkv = self.qkv(self.norm1(x)).view(b, n, 3, self.heads, self.d_head).permute(2, 0, 3, 1, 4)
+        return qkv[0], qkv[1], qkv[2]  # each (B, H, N, d_h)
+
+    def forward(
+        self, x: torch.Tensor, bias: torch.Tensor | None = None, node_weight: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        q, k, v = self.split_heads(x)
+        mask = None if bias is None else bias.to(q.dtype)
+        att = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, H, N, d_h)
+        att = self.out(att.transpose(1, 2).reshape(x.shape))
+        if node_weight is not None:
+            att = att * node_weight[:, None]
+        x = x + att
+        return x + self.ff(self.norm2(x))
+
+    def attention_map(self, x: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
+        """softmax(QKᵀ/√d_h + B) (B, H, N, N), for inspection."""
+        q, k, _ = self.split_heads(x)
+        logits = q @ k.transpose(-1, -2) / math.sqrt(self.d_head)
+        return torch.softmax(logits if bias is None else logits + bias, dim=-1)
+
+
+class MLPActor(nn.Module):
+    kind = "mlp"
+
+    def __init__(self, prior: StructuralPrior, net: NetConfig, a_max: float):
+        super().__init__()
+        n, h = prior.n, net.mlp_hidden
+        self.body = nn.Sequential(nn.Linear(2 * n + 6, h), nn.ReLU(), nn.Linear(h, h), nn.ReLU(), nn.Linear(h, n))
+        self.a_max = a_max
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        return self.a_max * torch.tanh(self.body(s))
+
+
+class GNNActor(nn.Module):
+    kind = "gnn"
+
+    def __init__(self, prior: StructuralPrior, net: NetConfig, a_max: float):
+        super().__init__()
+        self.features = NodeFeatureEncoder(prior)
+        self.graph = GraphEncoder(prior, self.features.out_dim, net.gnn_hidden, net.gnn_layers)
+        self.head = ReadoutHead(net.gnn_hidden, net.head_hidden, prior.n, a_max)
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        return self.head(self.graph(self.features(s)))
+
+
+class TransformerActor(nn.Module):
+    """Unbiased Pre-LN Transformer over joint tokens."""
+
+    kind = "transformer"
+
+    def __init__(self, prior: StructuralPrior, net: NetConfig, a_max: float):
+        super().__init__()
+        self.features = NodeFeatureEncoder(prior)
+        self.embed = nn.Linear(self.features.out_dim, net.d_model)
+        self.register_buffer("pe", sinusoidal_encoding(prior.n, net.d_model))
+        self.layers = nn.ModuleList(EncoderLayer(net.d_model, net.heads, net.ff_dim) for _ in range(net.layers))
+        self.norm = nn.LayerNorm(net.d_model)
+        self.head = ReadoutHead(net.d_model, net.head_hidden, prior.n, a_max)
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        x = self.embed(self.features(s)) + self.pe
+        for layer in self.layers:
+            x = layer(x)
+        return self.head(self.norm(x))
+
+
+class GTActor(nn.Module):
+    """GT-TD3's actor (SPEC §4): GNN stage, structurally biased Transformer, gated fusion."""
+
+    kind = "gt"
+
+    def __init__(self, prior: StructuralPrior, net: NetConfig, a_max: float):
+        super().__init__()
+        d = net.d_model
+        self.features = NodeFeatureEncoder(prior)
+        self.graph = GraphEncoder(prior, self.features.out_dim, net.gnn_hidden, net.gnn_layers)
+        self.w_in = nn.Linear(net.gnn_hidden, d)  # Z = H W_in + b
+        self.register_buffer("pe", sinusoidal_encoding(prior.n, d))
+        self.register_buffer("w", torch.tensor(prior.w.copy(), dtype=torch.float32))
+        self.biases = nn.ModuleList(StructuralAttentionBias(prior, net.heads) for _ in range(net.layers))
+        self.layers = nn.ModuleList(EncoderLayer(d, net.heads, net.ff_dim) for _ in range(net.layers))
+        self.norm = nn.LayerNorm(d)
+        self.local = nn.Linear(net.gnn_hidden, d)  # g_i = Linear(h_i)
+        self.gate = nn.Linear(2 * d, d)  # β_i = σ(W_c [g_i ‖ t_i] + b_c)
+        self.fuse_norm = nn.LayerNorm(d)
+        self.head = ReadoutHead(d, net.head_hidden, prior.n, a_max)
+
+    def encode(self, s: torch.Tensor, return_attention: bool = False):
+        h = self.graph(self.features(s))
+        x = self.w_in(h) + self.pe
+        maps = []
+        for bias, layer in zip(self.biases, self.layers):
+            b = bias()
+            if return_attention:
+                maps.append(layer.attention_map(x, b))
+            x = layer(x, b, self.w)
+        t = self.norm(x)
+        g = self.local(h)
+        beta = torch.sigmoid(self.gate(torch.cat([g, t], dim=-1)))
+        f = self.fuse_norm(beta * g + (1 - beta) * t)
+        return (f, maps) if return_attention else f
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        return self.head(self.encode(s))
+
+    def structural_biases(self) -> torch.Tensor:
+        """(layers, H, N, N): the current B_h of every layer."""
+        return torch.stack([b() for b in self.biases])
+
+
+ACTORS = {cls.kind: cls for cls in (MLPActor, GNNActor, TransformerActor, GTActor)}
+
+
+def make_actor(kind: str, prior: StructuralPrior, net: NetConfig, a_max: float) -> nn.Module:
+    if kind not in ACTORS:
+        raise ValueError(f"unknown actor '{kind}'; known: {', '.join(ACTORS)}")
+    return ACTORS[kind](prior, net, a_max)
+
+
+class TwinCritic(nn.Module):
+    """Two independent Q-networks on [s ‖ a] (256, 256, ReLU) (SPEC §5)."""
+
+    def __init__(self, state_dim: int, action_dim: int, hidden: int = 256):
+        super().__init__()
+
+        def q() -> nn.Sequential:
+            return nn.Sequential(
+                nn.Linear(state_dim + action_dim, hidden),
+                nn.ReLU(),
+                nn.Linear(hidden, hidden),
+                nn.ReLU(),
+                nn.Linear(hidden, 1),
+            )
+
+        self.q1, self.q2 = q(), q()
+
+    def forward(self, s: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        sa = torch.cat([s, a], dim=-1)
+        return self.q1(sa).squeeze(-1), self.q2(sa).squeeze(-1)

@@ -1,0 +1,101 @@
+"""TD3 as GT-TD3 trains it (SPEC §5, Table 2), readable top to bottom.
+
+    y   = r + γ (1 − terminated) min_k Q'_k(s', ã)
+    ã   = clip(π'(s') + ε, −a_max, a_max),   ε = clip(N(0, (σ a_max)²), −c a_max, c a_max)
+    L_Q = SmoothL1(Q_1(s, a), y) + SmoothL1(Q_2(s, a), y)
+    L_π = −Q_1(s, π(s)) + λ mean((π(s)/a_max)²)        every d critic updates
+    θ' ← τ θ + (1 − τ) θ'                              critics after every critic update,
+                                                        actor after every actor update
+A time-limit truncation is not terminal: the buffer stores only ``terminated`` and the target
+bootstraps through truncations. Gradients are clipped to norm 1.0 on actor and critics.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from agents.config import TD3Config
+
+
+class TD3:
+    def __init__(self, actor: nn.Module, critic: nn.Module, a_max: float, cfg: TD3Config, device="cpu"):
+        self.cfg, self.a_max, self.device = cfg, float(a_max), torch.device(device)
+        self.actor = actor.to(self.device)
+        self.critic = critic.to(self.device)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
+        self.critic_updates = 0
+
+    # --- the target (SPEC §5) ---------------------------------------------------------------
+    @torch.no_grad()
+    def target(self, r, s2, terminated, generator: torch.Generator | None = None) -> torch.Tensor:
+        cfg, a_max = self.cfg, self.a_max
+        a2 = self.actor_target(s2)
+        noise = torch.randn(a2.shape, generator=generator, device=a2.device) * (cfg.policy_noise * a_max)
+        eps = noise.clamp(-cfg.noise_clip * a_max, cfg.noise_clip * a_max)
+        a_tilde = (a2 + eps).clamp(-a_max, a_max)
+        q1, q2 = self.critic_target(s2, a_tilde)
+        return r + cfg.gamma * (1.0 - terminated) * torch.min(q1, q2)
+
+    # --- one update round ---------------------------------------------------------------------
+    def update(self, batch, generator: torch.Generator | None = None) -> dict[str, float]:
+        s, a, r, s2, terminated = batch
+        y = self.target(r, s2, terminated, generator)
+
+        q1, q2 = self.critic(s, a)
+        critic_loss = F.smooth_l1_loss(q1, y) + F.smooth_l1_loss(q2, y)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        nn.utils.clip_grad_norm_(self.critic.parameters(), self.cfg.grad_clip)
+        self.critic_opt.step()
+        soft_update(self.critic_target, self.critic, self.cfg.tau)
+        self.critic_updates += 1
+        out = {"critic_loss": critic_loss.item(), "q1": q1.mean().item()}
+
+        if self.critic_updates % self.cfg.policy_delay == 0:
+            pi = self.actor(s)
+            q_pi = self.critic.q1(torch.cat([s, pi], dim=-1)).squeeze(-1)
+            actor_loss = -q_pi.mean() + self.cfg.action_reg * ((pi / self.a_max) ** 2).mean()
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            nn.utils.clip_grad_norm_(self.actor.parameters(), self.cfg.grad_clip)
+            self.actor_opt.step()
+            soft_update(self.actor_target, self.actor, self.cfg.tau)
+            out["actor_loss"] = actor_loss.item()
+        return out
+
+    @torch.no_grad()
+    def act(self, s, noise_std: float = 0.0, rng=None):
+        """Deterministic action, plus Gaussian exploration noise of std ``noise_std``·a_max."""
+        a = self.actor(torch.as_tensor(s, dtype=torch.float32, device=self.device)[None])[0].cpu().numpy()
+        if noise_std > 0:
+            a = a + rng.normal(0.0, noise_std * self.a_max, a.shape)
+        return a.clip(-self.a_max, self.a_max)
+
+    def state_dict(self) -> dict:
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "actor_target": self.actor_target.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "critic_updates": self.critic_updates,
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        for k in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
+            getattr(self, k).load_state_dict(d[k])
+        self.critic_updates = int(d["critic_updates"])
+
+
+@torch.no_grad()
+def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    for t, s in zip(target.parameters(), source.parameters()):
+        t.lerp_(s, tau)

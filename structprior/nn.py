@@ -1,0 +1,66 @@
+"""Reusable torch modules that turn a :class:`StructuralPrior` into network inputs and biases.
+
+- :class:`NodeFeatureEncoder`: flat state → N joint-level features (SPEC §3), with a learnable
+  1-d joint identity concatenated.
+- :class:`StructuralAttentionBias`: B_h = α_h P + tanh(Δ_h) for H heads (SPEC §4), an additive
+  float mask for any attention, e.g. ``F.scaled_dot_product_attention(q, k, v, attn_mask=bias())``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from structprior.prior import StructuralPrior
+
+EPS = 1e-6
+
+
+def _buffer(x) -> torch.Tensor:
+    return torch.tensor(x.copy(), dtype=torch.float32)
+
+
+class NodeFeatureEncoder(nn.Module):
+    """s = [q, q̇, p_ee, g] (B, 2N+6) → x (B, N, 7) per SPEC §3.
+
+    x̃_i = [q_i, q̇_i / v_max, (Σ_{k≤i} q_k) / (N·3), ρ / ρ_max, ĝ_x, ĝ_y] with v = g − p_ee,
+    ρ = ||v||, ĝ = v / max(ρ, ε); then the learnable identity e_i ∈ R is appended.
+    """
+
+    raw_dim = 6
+
+    def __init__(self, prior: StructuralPrior, identity_dim: int = 1):
+        super().__init__()
+        self.n = prior.n
+        self.velocity_bound = float(prior.velocity_bound)
+        self.workspace_scale = float(prior.workspace_scale)
+        self.cum_scale = float(prior.n * prior.cumulative_angle_scale)
+        self.identity = nn.Parameter(torch.randn(prior.n, identity_dim) * 0.1)
+        self.out_dim = self.raw_dim + identity_dim
+
+    def raw(self, s: torch.Tensor) -> torch.Tensor:
+        n = self.n
+        q, qd = s[:, :n], s[:, n : 2 * n]
+        v = s[:, 2 * n + 3 : 2 * n + 6] - s[:, 2 * n : 2 * n + 3]
+        rho = v.norm(dim=-1, keepdim=True)
+        g_hat = v / rho.clamp_min(EPS)
+        per_state = torch.cat([rho / self.workspace_scale, g_hat[:, :2]], dim=-1)  # (B, 3)
+        per_joint = torch.stack([q, qd / self.velocity_bound, q.cumsum(-1) / self.cum_scale], dim=-1)
+        return torch.cat([per_joint, per_state[:, None, :].expand(-1, n, -1)], dim=-1)
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        x = self.raw(s)
+        return torch.cat([x, self.identity.expand(x.shape[0], -1, -1)], dim=-1)
+
+
+class StructuralAttentionBias(nn.Module):
+    """B_h = α_h P + tanh(Δ_h), h = 1..H; α_h init 1, Δ_h init 0 (SPEC §4). Returns (H, N, N)."""
+
+    def __init__(self, prior: StructuralPrior, heads: int):
+        super().__init__()
+        self.register_buffer("P", _buffer(prior.P))
+        self.alpha = nn.Parameter(torch.ones(heads))
+        self.delta = nn.Parameter(torch.zeros(heads, prior.n, prior.n))
+
+    def forward(self) -> torch.Tensor:
+        return self.alpha[:, None, None] * self.P + torch.tanh(self.delta)

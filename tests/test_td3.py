@@ -1,0 +1,85 @@
+"""SPEC §5 TD3: the target on a hand-built batch, policy delay, soft updates, the replay buffer."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+from torch import nn
+
+from agents import TD3, ReplayBuffer, TD3Config, TwinCritic
+
+
+class LinearActor(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(2, 1, bias=False)
+        self.lin.weight.data = torch.tensor([[1.0, -1.0]])
+
+    def forward(self, s):
+        return self.lin(s)
+
+
+def test_target_by_hand_truncated_bootstraps_terminated_does_not():
+    cfg = TD3Config(gamma=0.9, policy_noise=0.2, noise_clip=0.5)
+    a_max = 2.0
+    agent = TD3(LinearActor(), TwinCritic(2, 1, hidden=4), a_max, cfg)
+    # Q'_1(s, a) = s_0 + 2a, Q'_2(s, a) = s_1 + a: set the target critic to these linear maps
+    for q, w in ((agent.critic_target.q1, [1.0, 0.0, 2.0]), (agent.critic_target.q2, [0.0, 1.0, 1.0])):
+        agent.critic_target.__dict__  # noqa: B018
+        q[0].weight.data = torch.tensor([w, [0.0, 0.0, 0.0], [0, 0, 0], [0, 0, 0]])
+        q[0].bias.data.zero_()
+        q[2].weight.data = torch.eye(4)
+        q[2].bias.data.zero_()
+        q[4].weight.data = torch.tensor([[1.0, 0.0, 0.0, 0.0]])
+        q[4].bias.data.zero_()
+    # row 0: truncated (terminated = 0, bootstraps); row 1: terminated
+    s2 = torch.tensor([[1.5, 0.5], [0.2, 0.1]])
+    r = torch.tensor([1.0, 0.5])
+    term = torch.tensor([0.0, 1.0])
+    gen = torch.Generator().manual_seed(3)
+    y = agent.target(r, s2, term, gen)
+    eps = torch.randn((2, 1), generator=torch.Generator().manual_seed(3))[:, 0] * 0.2 * a_max
+    eps = eps.clamp(-0.5 * a_max, 0.5 * a_max)
+    a_tilde = ((s2[:, 0] - s2[:, 1]) + eps).clamp(-a_max, a_max)
+    # ReLU hidden layers: q = relu(relu(linear)) — our inputs keep the pre-activations positive
+    q1 = torch.relu(s2[:, 0] + 2 * a_tilde)
+    q2 = torch.relu(s2[:, 1] + a_tilde)
+    hand0 = 1.0 + 0.9 * min(float(q1[0]), float(q2[0]))
+    assert float(y[0]) == pytest.approx(hand0, abs=1e-6)
+    assert float(y[1]) == pytest.approx(0.5, abs=1e-7)
+
+
+def test_policy_delay_and_soft_updates():
+    cfg = TD3Config(policy_delay=2, tau=0.25)
+    torch.manual_seed(0)
+    agent = TD3(nn.Sequential(nn.Linear(4, 2), nn.Tanh()), TwinCritic(4, 2, 8), 1.0, cfg)
+    batch = (torch.randn(16, 4), torch.rand(16, 2), torch.rand(16), torch.randn(16, 4), torch.zeros(16))
+    actor_before = copy.deepcopy(agent.actor.state_dict())
+    crit_t_before = copy.deepcopy(agent.critic_target.state_dict())
+    out = agent.update(batch)
+    assert "actor_loss" not in out
+    assert all(torch.equal(actor_before[k], v) for k, v in agent.actor.state_dict().items())
+    crit = agent.critic.state_dict()
+    for k, v in agent.critic_target.state_dict().items():
+        assert torch.allclose(v, 0.25 * crit[k] + 0.75 * crit_t_before[k], atol=1e-6)
+    actor_t_before = copy.deepcopy(agent.actor_target.state_dict())
+    out = agent.update(batch)
+    assert "actor_loss" in out
+    act = agent.actor.state_dict()
+    for k, v in agent.actor_target.state_dict().items():
+        assert torch.allclose(v, 0.25 * act[k] + 0.75 * actor_t_before[k], atol=1e-6)
+
+
+def test_replay_buffer_ring_and_state_dict():
+    buf = ReplayBuffer(3, 2, capacity=4)
+    for i in range(6):
+        buf.add([i, i, i], [i, -i], float(i), [i + 1] * 3, i == 5)
+    assert buf.size == 4 and buf.ptr == 2
+    assert sorted(buf.r.tolist()) == [2.0, 3.0, 4.0, 5.0] and buf.term[1] == 1.0
+    other = ReplayBuffer(3, 2, capacity=4)
+    other.load_state_dict(buf.state_dict())
+    s, a, r, s2, t = other.sample(64, torch.Generator().manual_seed(0))
+    assert s.shape == (64, 3) and set(r.tolist()) <= {2.0, 3.0, 4.0, 5.0}
+    assert torch.equal(s2[:, 0], s[:, 0] + 1)

@@ -1,0 +1,160 @@
+"""`train` / `evaluate` end to end on tiny configs: outputs, exact resume after a kill, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from tools.checkpoint import load_checkpoint
+from tools.evaluate import main as evaluate_main
+from tools.train import main as train_main
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--steps", "1200", "--warmup", "200", "--batch-size", "32", "--eval-every", "600", "--eval-episodes", "1"]
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+
+
+def train_proc(*args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "tools.train", "--device", "cpu", *args],
+        cwd=ROOT,
+        env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def final_actor(run: Path) -> dict:
+    return load_checkpoint(run)["agent"]["actor"]
+
+
+def test_tiny_gt_run_writes_metrics_checkpoint_and_evaluates(tmp_path, capsys):
+    run = tmp_path / "gt"
+    args = ["--steps", "600", "--warmup", "200", "--batch-size", "32", "--eval-every", "600", "--eval-episodes", "2"]
+    code = train_main(["--actor", "gt", "--device", "cpu", "--out", str(run), *args])
+    assert code == 0
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [600] and {"success", "rmse", "max_deviation", "negative_dV_ratio"} <= set(
+        rows[0]
+    )
+    assert json.loads((run / "reference.json").read_text())["success"]["mean"] == 1.0
+    assert json.loads((run / "config.json").read_text())["td3"]["batch_size"] == 32
+    ck = load_checkpoint(run, robot="iiwa", actor="gt")
+    assert ck["step"] == 600 and ck["buffer"]["size"] == 600
+    capsys.readouterr()
+    assert evaluate_main([str(run), "--episodes", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "dls" in out and "rmse" in out and (run / "evaluation.json").exists()
+
+
+def test_killed_run_resumes_to_identical_weights(tmp_path):
+    ref, killed = tmp_path / "ref", tmp_path / "killed"
+    common = ["--actor", "mlp", "--checkpoint-every", "400", *TINY]
+    p = train_proc("--out", str(ref), *common)
+    assert p.wait(timeout=300) == 0, p.stderr.read()[-2000:]
+    p = train_proc("--out", str(killed), *common)
+    t0 = time.time()
+    while time.time() - t0 < 300:
+        ck = killed / "checkpoint.pt"
+        if ck.exists() and load_checkpoint(killed)["step"] >= 400:
+            break
+        time.sleep(0.02)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    step_at_kill = load_checkpoint(killed)["step"]
+    assert 400 <= step_at_kill < 1200
+    p = train_proc("--resume", str(killed))
+    assert p.wait(timeout=300) == 0, p.stderr.read()[-2000:]
+    a, b = final_actor(ref), final_actor(killed)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    rows = [json.loads(x)["step"] for x in (killed / "metrics.jsonl").read_text().splitlines()]
+    assert rows == [600, 1200]  # no duplicated evaluation lines after the resume
+
+
+def test_sigint_saves_at_episode_end(tmp_path):
+    run = tmp_path / "int"
+    long = ["--steps", "100000", "--warmup", "200", "--batch-size", "32", "--eval-every", "100000"]
+    p = train_proc("--out", str(run), "--actor", "mlp", "--checkpoint-every", "100000", *long)
+    t0 = time.time()
+    while not (run / "reference.json").exists() and time.time() - t0 < 120:
+        time.sleep(0.05)
+    time.sleep(1.0)
+    p.send_signal(signal.SIGINT)
+    assert p.wait(timeout=120) == 130
+    ck = load_checkpoint(run)
+    assert ck["step"] % 200 == 0 and 0 < ck["step"] < 100000
+    assert "--resume" in p.stderr.read()
+
+
+def _err(capsys, argv, main=train_main) -> str:
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    return err
+
+
+def test_bad_runs_and_checkpoints(tmp_path, capsys):
+    assert "not a run directory" in _err(capsys, ["--resume", str(tmp_path / "missing")])
+    half = tmp_path / "half"
+    half.mkdir()
+    (half / "config.json").write_text("{}")
+    assert "no checkpoint.pt yet" in _err(capsys, ["--resume", str(half)])
+    assert "exists" in _err(capsys, ["--out", str(half), "--steps", "10"])
+    assert (half / "config.json").read_text() == "{}"  # nothing overwritten
+    assert "no checkpoint" in _err(capsys, [str(tmp_path / "nope")], evaluate_main)
+
+
+class Evil:
+    def __reduce__(self):
+        return (os.system, (f"touch {Evil.marker}",))
+
+
+def test_code_running_pickle_is_refused(tmp_path, capsys):
+    Evil.marker = tmp_path / "pwned"
+    torch.save({"schema": "structprior.checkpoint", "x": Evil()}, tmp_path / "checkpoint.pt")
+    err = _err(capsys, [str(tmp_path)], evaluate_main)
+    assert "refused" in err and not Evil.marker.exists()
+
+
+def test_checkpoint_of_other_robot_or_schema(tmp_path, capsys):
+    run = tmp_path / "r"
+    assert (
+        train_main(
+            [
+                "--actor",
+                "mlp",
+                "--device",
+                "cpu",
+                "--out",
+                str(run),
+                "--steps",
+                "200",
+                "--warmup",
+                "200",
+                "--eval-episodes",
+                "1",
+            ]
+        )
+        == 0
+    )
+    assert "robot 'iiwa', not 'panda'" in _err(capsys, ["--resume", str(run), "--robot", "panda"])
+    assert "actor 'mlp', not 'gt'" in _err(capsys, ["--resume", str(run), "--actor", "gt"])
+    ck = torch.load(run / "checkpoint.pt", weights_only=True)
+    ck["version"] = 7
+    torch.save(ck, tmp_path / "v7.pt")
+    assert "schema version 7" in _err(capsys, [str(tmp_path / "v7.pt")], evaluate_main)
+
+
+@pytest.mark.parametrize("bad", [["--steps", "0"], ["--robot", "kuka"]])
+def test_bad_options(bad, tmp_path, capsys):
+    _err(capsys, ["--out", str(tmp_path / "x"), *bad])

@@ -1,0 +1,81 @@
+"""`evaluate RUN_DIR_OR_CHECKPOINT [--episodes N] [--stability]`: SPEC §7 metrics of a trained
+actor on its robot's held-out targets, mean ± std, with the DLS reference beside it.
+Writes ``evaluation.json`` next to the checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import torch
+
+from agents import RunConfig, make_actor
+from envs import TrackingEnv
+from envs.dls import DLSController
+from envs.evaluation import STABILITY_LEVELS, evaluate_policy, format_table, stability_study
+from structprior.errors import StructPriorError
+from structprior.prior import StructuralPrior, atomic_write_text
+from tools.checkpoint import load_checkpoint, resolve_checkpoint
+from tools.common import run_cli
+from tools.train import ActorPolicy
+
+
+def load_policy(path: str) -> tuple[ActorPolicy, RunConfig, dict]:
+    """Rebuild the actor of a checkpoint (untrusted input: weights-only load, shapes checked)."""
+    ck = load_checkpoint(path)
+    try:
+        cfg = RunConfig.from_dict(ck["config"])
+        prior = StructuralPrior.from_dict(ck["prior"], where=f"{path} (prior)")
+        actor = make_actor(cfg.actor, prior, cfg.net, float(ck["a_max"]))
+        actor.load_state_dict(ck["agent"]["actor"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        if isinstance(exc, StructPriorError):
+            raise
+        raise StructPriorError(f"{path} does not hold a usable actor ({str(exc).splitlines()[0]})") from None
+    return ActorPolicy(actor), cfg, ck
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="evaluate", description=__doc__.split("\n")[0])
+    p.add_argument("run", metavar="RUN_DIR_OR_CHECKPOINT")
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--stability", action="store_true", help="run the SPEC §7 perturbation study too")
+    return p
+
+
+def _main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    if args.episodes <= 0:
+        raise StructPriorError(f"--episodes must be positive, got {args.episodes}")
+    policy, cfg, ck = load_policy(args.run)
+    env = TrackingEnv(cfg.robot)
+    dls = DLSController.for_env(env)
+    with torch.no_grad():
+        results = {
+            cfg.actor: evaluate_policy(env, policy, args.episodes)[0],
+            "dls": evaluate_policy(env, dls, args.episodes)[0],
+        }
+    print(f"{cfg.actor} on {cfg.robot}, step {ck['step']}, {args.episodes} held-out episodes")
+    print(format_table(results))
+    out = {"step": ck["step"], "robot": cfg.robot, "actor": cfg.actor, "episodes": args.episodes, "metrics": results}
+    if args.stability:
+        study = {name: stability_study(env, pol, args.episodes) for name, pol in ((cfg.actor, policy), ("dls", dls))}
+        keys = ("negative_dV_ratio", "final_error", "recovery_step", "stability_success")
+        print("\nstability study (SPEC §7)")
+        for sigma in STABILITY_LEVELS:
+            sub = {n: {k: study[n][sigma][k] for k in keys} for n in study}
+            print(f"\nσ_q = {sigma:.2f} rad\n{format_table(sub)}")
+        out["stability"] = {n: {str(s): v for s, v in study[n].items()} for n in study}
+    env.close()
+    path = resolve_checkpoint(args.run).parent / "evaluation.json"
+    atomic_write_text(path, json.dumps(out, indent=1))
+    print(f"\nwrote {path}")
+    return 0
+
+
+main = run_cli(_main, "evaluate")
+
+if __name__ == "__main__":
+    sys.exit(main())
