@@ -38,11 +38,11 @@ class ReplayBuffer:
             "capacity": self.capacity,
             "ptr": self.ptr,
             "size": n,
-            "s": self.s[:n].cpu(),
-            "a": self.a[:n].cpu(),
-            "r": self.r[:n].cpu(),
-            "s2": self.s2[:n].cpu(),
-            "term": self.term[:n].cpu(),
+            "s": self.s[:n].cpu().clone(),
+            "a": self.a[:n].cpu().clone(),
+            "r": self.r[:n].cpu().clone(),
+            "s2": self.s2[:n].cpu().clone(),
+            "term": self.term[:n].cpu().clone(),
         }
 
     def load_state_dict(self, d: dict) -> None:

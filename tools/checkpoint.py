@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 
 from structprior.errors import StructPriorError
+from structprior.prior import _umask
 
 SCHEMA = "structprior.checkpoint"
 VERSION = 1
@@ -25,6 +26,7 @@ def save_checkpoint(path: Path, payload: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.chmod(tmp, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as fh:
             torch.save({"schema": SCHEMA, "version": VERSION, **payload}, fh)
             fh.flush()

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from structprior.errors import StructPriorError
 from structprior.prior import PRESETS, StructuralPrior
 from tools.common import chain_and_prior, resolve_robot, run_cli
 
@@ -67,6 +68,35 @@ def cmd_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_inspect(args: argparse.Namespace) -> int:
+    import robots
+    from envs import TrackingEnv
+    from envs.dls import DLSController
+    from tools.viz import inspect_recording
+
+    if args.episodes <= 0:
+        raise StructPriorError(f"--episodes must be positive, got {args.episodes}")
+    if args.policy == "dls":
+        spec = robots.get(args.robot or "iiwa")
+        env = TrackingEnv(spec)
+        policy, actor, label = DLSController.for_env(env), None, "dls"
+        env.close()
+    else:
+        from tools.evaluate import load_policy
+
+        policy, cfg, _ = load_policy(args.policy)
+        if args.robot and args.robot != cfg.robot:
+            raise StructPriorError(f"{args.policy} is a policy for robot '{cfg.robot}', not '{args.robot}'")
+        spec, actor, label = robots.get(cfg.robot), policy.actor, cfg.actor
+    out = Path(args.out or f"inspect_{label}_{spec.name}.rrd")
+    rows = inspect_recording(policy, actor, spec, out, args.episodes)
+    for i, m in enumerate(rows):
+        rmse, dev = m["rmse"] * 1000, m["max_deviation"] * 1000
+        print(f"episode {i}: success {m['success']:.0f}  RMSE {rmse:.1f} mm  max dev {dev:.1f} mm")
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)  (open with: rerun {out})")
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="structprior", description="Structural priors for serial robot arms.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -83,6 +113,12 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("prior", metavar="PRIOR.json")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_show)
+    i = sub.add_parser("inspect", help="write a Rerun recording of a saved policy's rollouts (or 'dls')")
+    i.add_argument("policy", metavar="CHECKPOINT_OR_RUN_DIR|dls")
+    i.add_argument("--robot", help="robot for 'dls' (default iiwa); checked against a checkpoint's")
+    i.add_argument("--episodes", type=int, default=1)
+    i.add_argument("--out", metavar="FILE.rrd")
+    i.set_defaults(func=cmd_inspect)
     return p
 
 

@@ -190,6 +190,8 @@ class Trainer:
         cfg = self.cfg
         total = cfg.td3.total_steps
         self.write_reference()
+        if self.logger:
+            self.logger.start(self)
         next_ckpt = (self.step // cfg.checkpoint_every + 1) * cfg.checkpoint_every
         self.bar = tqdm(total=total, initial=self.step, desc=f"{cfg.actor}/{cfg.robot}", unit="step", smoothing=0.05)
         with self.bar:
@@ -224,6 +226,20 @@ def install_signal_handlers(trainer: Trainer) -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
+def parse_sets(items: list[str]) -> dict:
+    """``--set actor_lr=1e-3 --set train_every=1``: any RunConfig/TD3Config field, JSON-typed value."""
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise StructPriorError(f"--set takes KEY=VALUE, got '{item}'")
+        try:
+            out[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key.strip()] = value
+    return out
+
+
 def new_run(args) -> tuple[RunConfig, Path]:
     over = {"robot": args.robot, "actor": args.actor, "seed": args.seed, "device": pick_device(args.device)}
     for flag, key in (("eval_every", "eval_every"), ("eval_episodes", "eval_episodes")):
@@ -234,7 +250,11 @@ def new_run(args) -> tuple[RunConfig, Path]:
     for flag, key in (("steps", "total_steps"), ("warmup", "warmup_steps"), ("batch_size", "batch_size")):
         if getattr(args, flag) is not None:
             over[key] = getattr(args, flag)
-    cfg = preset(args.preset, **over)
+    over.update(parse_sets(args.set))
+    try:
+        cfg = preset(args.preset, **over)
+    except (TypeError, ValueError) as exc:
+        raise StructPriorError(f"bad config override: {exc}") from None
     run_dir = Path(args.out or f"runs/{cfg.robot}_{cfg.actor}_{cfg.preset}_seed{cfg.seed}")
     if run_dir.exists() and any(run_dir.iterdir()):
         raise StructPriorError(f"run directory {run_dir} exists; continue it with --resume {run_dir} or pick --out")
@@ -282,6 +302,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-every", type=int)
     p.add_argument("--eval-episodes", type=int)
     p.add_argument("--checkpoint-every", type=int)
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field (repeatable)")
     p.add_argument("--rerun", action="store_true", help="also write a Rerun recording into the run directory")
     return p
 
