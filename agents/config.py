@@ -1,8 +1,9 @@
 """Typed configs with the `paper` (Tables 1–2 verbatim) and `quick` (2-core CPU) presets.
 
-`quick` differs from the paper where a 2-core CPU forces it: 30k instead of 500k steps,
-2k instead of 25k warm-up steps, batch 256 instead of 512, learning rate 3e-4 instead of 1e-5
-(at 1e-5, 30k updates barely move the networks), τ = 0.005 and one update per two env steps.
+`quick` differs from the paper where a 2-core CPU forces it: 60k instead of 500k steps,
+2k instead of 25k warm-up steps, batch 128 instead of 512, learning rate 1e-3 instead of 1e-5
+(at 1e-5, 30k updates barely move the networks; 1e-3 beat 3e-4 in our MLP trials), τ = 0.005 and
+one update per two env steps (the GT update costs ~70 ms at batch 128 on one core).
 Network sizes stay the paper's, so `quick` trains the same architectures.
 """
 
@@ -86,12 +87,12 @@ PRESETS = {
         eval_episodes=10,
         checkpoint_every=5_000,
         td3=TD3Config(
-            total_steps=30_000,
+            total_steps=60_000,
             warmup_steps=2_000,
-            batch_size=256,
+            batch_size=128,
             buffer_size=200_000,
-            actor_lr=3e-4,
-            critic_lr=3e-4,
+            actor_lr=1e-3,
+            critic_lr=1e-3,
             tau=0.005,
             train_every=2,
         ),

@@ -45,9 +45,14 @@ class TD3:
 
     # --- one update round ---------------------------------------------------------------------
     def update(self, batch, generator: torch.Generator | None = None) -> dict[str, float]:
+        out = self.update_critic(batch, generator)
+        if self.critic_updates % self.cfg.policy_delay == 0:
+            out |= self.update_actor(batch[0])
+        return out
+
+    def update_critic(self, batch, generator: torch.Generator | None = None) -> dict[str, float]:
         s, a, r, s2, terminated = batch
         y = self.target(r, s2, terminated, generator)
-
         q1, q2 = self.critic(s, a)
         critic_loss = F.smooth_l1_loss(q1, y) + F.smooth_l1_loss(q2, y)
         self.critic_opt.zero_grad(set_to_none=True)
@@ -56,19 +61,18 @@ class TD3:
         self.critic_opt.step()
         soft_update(self.critic_target, self.critic, self.cfg.tau)
         self.critic_updates += 1
-        out = {"critic_loss": critic_loss.item(), "q1": q1.mean().item()}
+        return {"critic_loss": critic_loss.item(), "q1": q1.mean().item()}
 
-        if self.critic_updates % self.cfg.policy_delay == 0:
-            pi = self.actor(s)
-            q_pi = self.critic.q1(torch.cat([s, pi], dim=-1)).squeeze(-1)
-            actor_loss = -q_pi.mean() + self.cfg.action_reg * ((pi / self.a_max) ** 2).mean()
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.backward()
-            nn.utils.clip_grad_norm_(self.actor.parameters(), self.cfg.grad_clip)
-            self.actor_opt.step()
-            soft_update(self.actor_target, self.actor, self.cfg.tau)
-            out["actor_loss"] = actor_loss.item()
-        return out
+    def update_actor(self, s: torch.Tensor) -> dict[str, float]:
+        pi = self.actor(s)
+        q_pi = self.critic.q1(torch.cat([s, pi], dim=-1)).squeeze(-1)
+        actor_loss = -q_pi.mean() + self.cfg.action_reg * ((pi / self.a_max) ** 2).mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        nn.utils.clip_grad_norm_(self.actor.parameters(), self.cfg.grad_clip)
+        self.actor_opt.step()
+        soft_update(self.actor_target, self.actor, self.cfg.tau)
+        return {"actor_loss": actor_loss.item()}
 
     @torch.no_grad()
     def act(self, s, noise_std: float = 0.0, rng=None):

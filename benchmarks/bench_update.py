@@ -1,0 +1,68 @@
+"""Per actor at the paper's Table 1 sizes: parameters and milliseconds per critic and per actor update.
+
+    .venv/bin/python benchmarks/bench_update.py [--batch 512] [--repeats 7] [--iters 10] [--device cpu]
+
+Each figure is the median over ``repeats`` timings of ``iters`` updates on a random batch (the
+critic update includes the TD3 target: target actor forward and target critics).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+
+import robots
+from agents import TD3, NetConfig, TD3Config, TwinCritic, make_actor
+from agents.actors import ACTORS
+from structprior import build_prior, extract_chain
+
+
+def timed(fn, iters: int, repeats: int, device: str) -> float:
+    fn()  # warm-up
+    out = []
+    for _ in range(repeats):
+        if device == "cuda":
+            torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        for _ in range(iters):
+            fn()
+        if device == "cuda":
+            torch.cuda.synchronize()
+        out.append((time.perf_counter() - t0) / iters * 1000)
+    return statistics.median(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--batch", type=int, default=512)
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--iters", type=int, default=10)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--robot", default="iiwa")
+    args = ap.parse_args()
+    spec = robots.get(args.robot)
+    prior = build_prior(extract_chain(spec.urdf, ee=spec.ee, base=spec.base), "urdf", 1.5, spec.workspace_scale)
+    n, b, dev = prior.n, args.batch, args.device
+    print(f"robot {args.robot} (N = {n}), batch {b}, device {dev}, torch threads {torch.get_num_threads()}")
+    print(f"{'actor':<12}{'actor params':>14}{'critic ms':>11}{'actor ms':>10}")
+    for kind in ACTORS:
+        torch.manual_seed(0)
+        agent = TD3(make_actor(kind, prior, NetConfig(), 1.5), TwinCritic(2 * n + 6, n), 1.5, TD3Config(), dev)
+        batch = (
+            torch.randn(b, 2 * n + 6, device=dev),
+            torch.rand(b, n, device=dev) * 3 - 1.5,
+            torch.rand(b, device=dev),
+            torch.randn(b, 2 * n + 6, device=dev),
+            torch.zeros(b, device=dev),
+        )
+        critic_ms = timed(lambda ag=agent, bt=batch: ag.update_critic(bt), args.iters, args.repeats, dev)
+        actor_ms = timed(lambda ag=agent, bt=batch: ag.update_actor(bt[0]), args.iters, args.repeats, dev)
+        params = sum(p.numel() for p in agent.actor.parameters())
+        print(f"{kind:<12}{params:>14,}{critic_ms:>11.1f}{actor_ms:>10.1f}")
+
+
+if __name__ == "__main__":
+    main()
