@@ -1,0 +1,168 @@
+"""A batched kinematic twin of the SPEC §6 task: E copies at once in torch, on CPU or CUDA.
+
+Each control step integrates q ← clip(q + a·Δt, limits) with Δt = 10/240 s (the PyBullet env's
+control period) and computes the end-effector with pytorch-kinematics' forward kinematics. The
+reference, reward, targets (reachable, inside the box, ≥ 10 cm from home), observation
+[q, q̇, p_ee, g] (q̇ = the realised velocity) and the 200-step truncation are the PyBullet env's.
+There are no dynamics: no gravity, inertia or motor force limits (hence a gap to PyBullet, which
+``tests/test_kinematic_env.py`` measures and bounds).
+
+The API is Gymnasium's ``VectorEnv`` with next-step autoreset (an env whose episode ended is reset
+by the following ``step``, which returns its first observation with reward 0 and both flags
+false). Observations, rewards and flags are torch tensors on the env's device; actions may be
+tensors or arrays. The whole state is a dict of tensors (:meth:`state_dict`), so training can
+checkpoint mid-episode and resume exactly.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+
+import gymnasium as gym
+import numpy as np
+import pytorch_kinematics as pk
+import torch
+from gymnasium.vector import AutoresetMode, VectorEnv
+
+import robots
+from envs.config import TaskConfig
+from structprior.chain import extract_chain
+
+
+def build_pk_chain(spec: robots.RobotSpec, device, dtype=torch.float32) -> pk.SerialChain:
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        chain = pk.build_serial_chain_from_urdf(spec.urdf.read_bytes(), end_link_name=spec.ee, root_link_name=spec.base)
+    return chain.to(dtype=dtype, device=device)
+
+
+class KinematicTrackingVectorEnv(VectorEnv):
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(
+        self,
+        robot: str | robots.RobotSpec = "iiwa",
+        num_envs: int = 64,
+        device: str | torch.device = "cpu",
+        config: TaskConfig | None = None,
+        dtype: torch.dtype = torch.float32,
+    ):
+        self.spec_robot = robots.get(robot) if isinstance(robot, str) else robot
+        s = self.spec_robot
+        self.cfg = config or TaskConfig()
+        self.device, self.dtype = torch.device(device), dtype
+        self.num_envs = int(num_envs)
+        chain = extract_chain(s.urdf, ee=s.ee, base=s.base, q=s.home)
+        self.n = chain.n
+        self.pk = build_pk_chain(s, self.device, dtype)
+        if list(self.pk.get_joint_parameter_names()) != list(chain.names):
+            raise ValueError(f"pytorch-kinematics joint order differs from the chain's for {s.name}")
+        t = dict(device=self.device, dtype=dtype)
+        self.lower, self.upper = torch.tensor(chain.lower, **t), torch.tensor(chain.upper, **t)
+        self.home = torch.tensor(s.home, **t)
+        self.box_low, self.box_high = torch.tensor(s.target_low, **t), torch.tensor(s.target_high, **t)
+        self.home_ee = self.fk(self.home[None])[0]
+        self.a_max = float(s.velocity_bound)
+        self.single_action_space = gym.spaces.Box(-self.a_max, self.a_max, (self.n,), dtype=np.float32)
+        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (2 * self.n + 6,), dtype=np.float32)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
+        E = self.num_envs
+        self.q, self.qd = torch.zeros(E, self.n, **t), torch.zeros(E, self.n, **t)
+        self.p, self.goal, self.p0 = torch.zeros(E, 3, **t), torch.zeros(E, 3, **t), torch.zeros(E, 3, **t)
+        self.t = torch.zeros(E, dtype=torch.long, device=self.device)
+        self.needs_reset = torch.zeros(E, dtype=torch.bool, device=self.device)
+        self.gen = torch.Generator(device=self.device)
+        self.gen.manual_seed(0)
+
+    # --- kinematics ---------------------------------------------------------------------------
+    def fk(self, q: torch.Tensor) -> torch.Tensor:
+        return self.pk.forward_kinematics(q).get_matrix()[:, :3, 3]
+
+    def sample_targets(self, k: int) -> torch.Tensor:
+        """k reachable targets: FK of uniform in-limits configurations, kept inside the box."""
+        out, have = torch.zeros(k, 3, device=self.device, dtype=self.dtype), 0
+        for _ in range(self.cfg.max_target_tries // 256 + 1):
+            u = torch.rand(max(4 * (k - have), 256), self.n, generator=self.gen, device=self.device, dtype=self.dtype)
+            p = self.fk(self.lower + u * (self.upper - self.lower))
+            ok = (p >= self.box_low).all(-1) & (p <= self.box_high).all(-1)
+            ok &= (p - self.home_ee).norm(dim=-1) >= self.cfg.min_target_distance
+            p = p[ok][: k - have]
+            out[have : have + len(p)] = p
+            have += len(p)
+            if have == k:
+                return out
+        raise ValueError(f"target box of robot '{self.spec_robot.name}' is unreachable")
+
+    # --- Gymnasium VectorEnv API --------------------------------------------------------------
+    def _reset_idx(self, idx: torch.Tensor, sigma: float) -> None:
+        k = len(idx)
+        if k == 0:
+            return
+        q0 = self.home.expand(k, -1).clone()
+        if sigma > 0:
+            q0 += sigma * torch.randn(k, self.n, generator=self.gen, device=self.device, dtype=self.dtype)
+        self.q[idx] = torch.maximum(torch.minimum(q0, self.upper), self.lower)
+        self.qd[idx] = 0.0
+        self.goal[idx] = self.sample_targets(k)
+        self.p[idx] = self.fk(self.q[idx])
+        self.p0[idx] = self.p[idx]
+        self.t[idx] = 0
+        self.needs_reset[idx] = False
+
+    def obs(self) -> torch.Tensor:
+        return torch.cat([self.q, self.qd, self.p, self.goal], dim=-1).float()
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.gen.manual_seed(int(seed))
+        sigma = float((options or {}).get("init_noise_std", self.cfg.init_noise_std))
+        self._reset_idx(torch.arange(self.num_envs, device=self.device), sigma)
+        return self.obs(), {"p_ref": self.p0.clone(), "distance": (self.p - self.goal).norm(dim=-1)}
+
+    def reference(self) -> torch.Tensor:
+        frac = (self.t.to(self.dtype) / self.cfg.reference_horizon).clamp(max=1.0)[:, None]
+        return self.p0 + frac * (self.goal - self.p0)
+
+    def reward(self) -> tuple[torch.Tensor, torch.Tensor]:
+        c = self.cfg
+        d = (self.p - self.goal).norm(dim=-1)
+        r_goal = -torch.tanh(d) + torch.exp(-c.goal_exp_scale * d)
+        r_track = torch.exp(-c.track_exp_scale * (self.p - self.reference()).norm(dim=-1))
+        success = d < c.success_threshold
+        return c.w_goal * r_goal + c.w_track * r_track + c.w_success * success.to(self.dtype), d
+
+    def step(self, actions):
+        a = torch.as_tensor(actions, device=self.device, dtype=self.dtype)
+        if a.shape != (self.num_envs, self.n):
+            raise ValueError(f"actions must have shape ({self.num_envs}, {self.n}), got {tuple(a.shape)}")
+        if not torch.isfinite(a).all():
+            raise ValueError("actions hold NaN or inf")
+        done_before = self.needs_reset.clone()
+        a = a.clamp(-self.a_max, self.a_max)
+        dt = self.cfg.control_dt
+        q_new = torch.maximum(torch.minimum(self.q + a * dt, self.upper), self.lower)
+        self.qd = (q_new - self.q) / dt
+        self.q = q_new
+        self.p = self.fk(self.q)
+        self.t += 1
+        reward, d = self.reward()
+        success = d < self.cfg.success_threshold
+        terminated = success & self.cfg.terminate_on_success
+        truncated = (self.t >= self.cfg.episode_steps) & ~terminated
+        info = {"p_ref": self.reference(), "distance": d, "is_success": success}
+        # next-step autoreset: envs that ended on the previous step start over now
+        idx = done_before.nonzero().flatten()
+        self._reset_idx(idx, self.cfg.init_noise_std)
+        reward[idx], terminated[idx], truncated[idx] = 0.0, False, False
+        self.needs_reset = terminated | truncated
+        return self.obs(), reward.float(), terminated, truncated, info
+
+    def state_dict(self) -> dict:
+        keys = ("q", "qd", "p", "goal", "p0", "t", "needs_reset")
+        return {k: getattr(self, k).cpu().clone() for k in keys} | {"gen": self.gen.get_state()}
+
+    def load_state_dict(self, d: dict) -> None:
+        for k in ("q", "qd", "p", "goal", "p0", "t", "needs_reset"):
+            setattr(self, k, d[k].to(self.device))
+        self.gen.set_state(d["gen"])
