@@ -27,6 +27,18 @@ class ReplayBuffer:
         self.ptr = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
+    def add_batch(self, s, a, r, s2, terminated) -> None:
+        """Add k transitions at once (tensors on any device)."""
+        k = len(r)
+        idx = (self.ptr + torch.arange(k, device=self.device)) % self.capacity
+        self.s[idx] = s.to(self.device, torch.float32)
+        self.a[idx] = a.to(self.device, torch.float32)
+        self.r[idx] = r.to(self.device, torch.float32)
+        self.s2[idx] = s2.to(self.device, torch.float32)
+        self.term[idx] = terminated.to(self.device, torch.float32)
+        self.ptr = int((self.ptr + k) % self.capacity)
+        self.size = min(self.size + k, self.capacity)
+
     def sample(self, batch: int, generator: torch.Generator) -> tuple[torch.Tensor, ...]:
         idx = torch.randint(0, self.size, (batch,), generator=generator, device=generator.device)
         idx = idx.to(self.device)

@@ -45,8 +45,8 @@ class TD3Config:
     noise_clip: float = 0.5  # c, × a_max
     action_reg: float = 0.001  # λ
     grad_clip: float = 1.0
-    train_every: int = 1  # env steps per update round
-    updates_per_round: int = 1
+    train_every: int = 1  # env steps per update round (PyBullet)
+    updates_per_round: int = 1  # updates per round; with the kinematic twin: per vector step
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,8 @@ class RunConfig:
     preset: str = "paper"
     seed: int = 0
     device: str = "cpu"
+    sim: str = "pybullet"  # or "kinematic": the batched twin (envs.kinematic_env)
+    num_envs: int = 1  # kinematic twin copies; PyBullet runs one env
     eval_every: int = 10_000
     eval_episodes: int = 20
     checkpoint_every: int = 10_000

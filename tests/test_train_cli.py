@@ -158,3 +158,44 @@ def test_checkpoint_of_other_robot_or_schema(tmp_path, capsys):
 @pytest.mark.parametrize("bad", [["--steps", "0"], ["--robot", "kuka"]])
 def test_bad_options(bad, tmp_path, capsys):
     _err(capsys, ["--out", str(tmp_path / "x"), *bad])
+
+
+def test_kinematic_training_resumes_exactly_and_evaluates_in_pybullet(tmp_path):
+    common = [
+        "--actor",
+        "mlp",
+        "--sim",
+        "kinematic",
+        "--num-envs",
+        "8",
+        "--steps",
+        "4800",
+        "--warmup",
+        "800",
+        "--batch-size",
+        "32",
+        "--eval-every",
+        "2400",
+        "--eval-episodes",
+        "1",
+        "--checkpoint-every",
+        "1600",
+    ]
+    ref, killed = tmp_path / "ref", tmp_path / "killed"
+    p = train_proc("--out", str(ref), *common)
+    assert p.wait(timeout=300) == 0, p.stderr.read()[-2000:]
+    p = train_proc("--out", str(killed), *common)
+    t0 = time.time()
+    while time.time() - t0 < 300:
+        if (killed / "checkpoint.pt").exists() and load_checkpoint(killed)["step"] >= 1600:
+            break
+        time.sleep(0.02)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert 1600 <= load_checkpoint(killed)["step"] < 4800
+    p = train_proc("--resume", str(killed))
+    assert p.wait(timeout=300) == 0, p.stderr.read()[-2000:]
+    a, b = final_actor(ref), final_actor(killed)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    rows = [json.loads(x) for x in (ref / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows][-1] == 4800 and "rmse" in rows[0]  # PyBullet evaluation rows

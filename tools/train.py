@@ -29,6 +29,7 @@ from agents.config import PRESETS
 from envs import TrackingEnv
 from envs.dls import DLSController
 from envs.evaluation import evaluate_policy
+from envs.kinematic_env import KinematicTrackingVectorEnv
 from structprior.errors import StructPriorError
 from structprior.prior import StructuralPrior, atomic_write_text
 from tools.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
@@ -95,10 +96,13 @@ class Trainer:
     def __init__(self, cfg: RunConfig, run_dir: Path, logger=None):
         self.cfg, self.run_dir = cfg, run_dir
         _, self.prior, self.spec = chain_and_prior(cfg.robot)
-        self.env = TrackingEnv(self.spec)
-        self.eval_env = TrackingEnv(self.spec)
-        self.a_max = self.env.a_max
         self.device = cfg.device
+        if cfg.sim == "kinematic":
+            self.env = KinematicTrackingVectorEnv(self.spec, cfg.num_envs, self.device)
+        else:
+            self.env = TrackingEnv(self.spec)
+        self.eval_env = TrackingEnv(self.spec)  # evaluation always runs in PyBullet
+        self.a_max = self.env.a_max
         self.agent = build_agent(cfg, self.prior, self.a_max, self.device)
         state_dim = 2 * self.prior.n + 6
         self.buffer = ReplayBuffer(state_dim, self.prior.n, cfg.td3.buffer_size, self.device)
@@ -123,6 +127,8 @@ class Trainer:
             "np_rng": self.rng.bit_generator.state,
             "torch_gen": self.gen.get_state(),
             "torch_rng": torch.get_rng_state(),
+            "vector_env": self.env.state_dict() if self.cfg.sim == "kinematic" else None,
+            "vector_returns": getattr(self, "vec_returns", None),
             "last_eval": self.last_eval,
         }
 
@@ -137,6 +143,9 @@ class Trainer:
         torch.set_rng_state(ck["torch_rng"])
         self.step, self.episode = int(ck["step"]), int(ck["episode"])
         self.last_eval = dict(ck.get("last_eval", {}))
+        if self.cfg.sim == "kinematic" and ck.get("vector_env") is not None:
+            self.env.load_state_dict(ck["vector_env"])
+            self.vec_returns = ck["vector_returns"].to(self.device)
 
     # --- evaluation ---------------------------------------------------------------------------
     def evaluate(self) -> dict:
@@ -149,6 +158,10 @@ class Trainer:
         if self.logger:
             self.logger.evaluation(self.step, self, row)
         return row
+
+    def metrics_at(self, step: int) -> bool:
+        path = self.run_dir / "metrics.jsonl"
+        return path.exists() and any(json.loads(ln)["step"] == step for ln in path.read_text().splitlines() if ln)
 
     def write_reference(self) -> None:
         path = self.run_dir / "reference.json"
@@ -186,6 +199,55 @@ class Trainer:
             self.logger.scalars(self.step, row)
         return row
 
+    def run_vector_round(self) -> dict:
+        """Kinematic twin: ``episode_steps`` vector steps of E envs (E·200 transitions)."""
+        cfg, td, env = self.cfg, self.cfg.td3, self.env
+        E, n = env.num_envs, self.prior.n
+        if not hasattr(self, "vec_obs"):
+            if getattr(self, "vec_returns", None) is None:  # fresh run (a resumed one has its env state)
+                env.reset(seed=episode_seed(cfg.seed, 0))
+                self.vec_returns = torch.zeros(E, device=self.device)
+            self.vec_obs = env.obs()
+        finished, losses = [], {}
+        for _ in range(env.cfg.episode_steps):
+            if self.step >= td.total_steps or self.stop_requested:
+                break
+            obs = self.vec_obs
+            if self.step < td.warmup_steps:
+                a = (torch.rand(E, n, generator=self.gen, device=self.device) * 2 - 1) * self.a_max
+            else:
+                with torch.no_grad():
+                    a = self.agent.actor(obs)
+                a = a + torch.randn(a.shape, generator=self.gen, device=self.device) * (
+                    td.exploration_noise * self.a_max
+                )
+                a = a.clamp(-self.a_max, self.a_max)
+            live = ~env.needs_reset  # next-step autoreset: this step only resets the others
+            obs2, r, term, trunc, _ = env.step(a)
+            self.buffer.add_batch(obs[live], a[live], r[live], obs2[live], term[live])
+            self.vec_returns = torch.where(live, self.vec_returns + r, torch.zeros_like(r))
+            done = (term | trunc) & live
+            finished += self.vec_returns[done].tolist()
+            self.vec_obs = obs2
+            before = self.step
+            self.step += int(live.sum())
+            if self.step > td.warmup_steps:
+                for _ in range(td.updates_per_round):
+                    losses = self.agent.update(self.buffer.sample(td.batch_size, self.gen), self.gen) | {
+                        k: v for k, v in losses.items() if k == "actor_loss"
+                    }
+            if self.step // cfg.eval_every > before // cfg.eval_every:
+                self.evaluate()
+            self.bar.update(self.step - before)
+        self.episode += len(finished)
+        row = {"step": self.step, "episode": self.episode, **losses}
+        if finished:  # rounds and episodes drift apart by the autoreset step; log returns when they end
+            row["return"] = float(np.mean(finished))
+        _append_jsonl(self.run_dir / "episodes.jsonl", row)
+        if self.logger:
+            self.logger.scalars(self.step, row)
+        return row
+
     def train(self) -> None:
         cfg = self.cfg
         total = cfg.td3.total_steps
@@ -195,11 +257,12 @@ class Trainer:
         next_ckpt = (self.step // cfg.checkpoint_every + 1) * cfg.checkpoint_every
         self.bar = tqdm(total=total, initial=self.step, desc=f"{cfg.actor}/{cfg.robot}", unit="step", smoothing=0.05)
         with self.bar:
+            collect = self.run_vector_round if cfg.sim == "kinematic" else self.run_episode
             while self.step < total and not self.stop_requested:
-                self.run_episode()
+                collect()
                 self.bar.set_postfix(success=self.last_eval.get("success"), rmse=self.last_eval.get("rmse"))
                 if self.step >= next_ckpt or self.step >= total or self.stop_requested:
-                    if self.step >= total and self.step % cfg.eval_every != 0:
+                    if self.step >= total and not self.metrics_at(self.step):
                         self.evaluate()
                     self.save()
                     next_ckpt = (self.step // cfg.checkpoint_every + 1) * cfg.checkpoint_every
@@ -242,6 +305,9 @@ def parse_sets(items: list[str]) -> dict:
 
 def new_run(args) -> tuple[RunConfig, Path]:
     over = {"robot": args.robot, "actor": args.actor, "seed": args.seed, "device": pick_device(args.device)}
+    over |= {"sim": args.sim, "num_envs": args.num_envs}
+    if args.updates_per_step is not None:
+        over["updates_per_round"] = args.updates_per_step
     for flag, key in (("eval_every", "eval_every"), ("eval_episodes", "eval_episodes")):
         if getattr(args, flag) is not None:
             over[key] = getattr(args, flag)
@@ -297,6 +363,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="run directory (default runs/ROBOT_ACTOR_PRESET_seedS)")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
+    p.add_argument("--sim", choices=["pybullet", "kinematic"], default="pybullet", help="training simulator")
+    p.add_argument("--num-envs", type=int, default=1, help="kinematic twin copies (--sim kinematic)")
+    p.add_argument("--updates-per-step", type=int, help="TD3 updates per (vector) step")
     p.add_argument("--warmup", type=int, help="uniform-random warm-up steps")
     p.add_argument("--batch-size", type=int)
     p.add_argument("--eval-every", type=int)
@@ -309,7 +378,18 @@ def parser() -> argparse.ArgumentParser:
 
 def _main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    for name in ("steps", "warmup", "batch_size", "eval_every", "eval_episodes", "checkpoint_every"):
+    if args.sim == "pybullet" and args.num_envs != 1:
+        raise StructPriorError("--num-envs needs --sim kinematic (the PyBullet path runs one env)")
+    for name in (
+        "steps",
+        "warmup",
+        "batch_size",
+        "eval_every",
+        "eval_episodes",
+        "checkpoint_every",
+        "num_envs",
+        "updates_per_step",
+    ):
         v = getattr(args, name)
         if v is not None and v <= 0 and not (name == "warmup" and v == 0):
             raise StructPriorError(f"--{name.replace('_', '-')} must be positive, got {v}")
