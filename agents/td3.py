@@ -32,6 +32,11 @@ class TD3:
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
         self.critic_updates = 0
 
+    def compile(self) -> None:
+        """torch.compile the four networks in place (optional: see benchmarks/bench_update.py)."""
+        for net in (self.actor, self.actor_target, self.critic, self.critic_target):
+            net.compile()
+
     # --- the target (SPEC §5) ---------------------------------------------------------------
     @torch.no_grad()
     def target(self, r, s2, terminated, generator: torch.Generator | None = None) -> torch.Tensor:

@@ -42,12 +42,16 @@ def main() -> None:
     ap.add_argument("--iters", type=int, default=10)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--robot", default="iiwa")
+    ap.add_argument("--compile", action="store_true", help="also time torch.compile'd networks (side by side)")
     args = ap.parse_args()
     spec = robots.get(args.robot)
     prior = build_prior(extract_chain(spec.urdf, ee=spec.ee, base=spec.base), "urdf", 1.5, spec.workspace_scale)
     n, b, dev = prior.n, args.batch, args.device
     print(f"robot {args.robot} (N = {n}), batch {b}, device {dev}, torch threads {torch.get_num_threads()}")
-    print(f"{'actor':<12}{'actor params':>14}{'critic ms':>11}{'actor ms':>10}")
+    head = f"{'actor':<12}{'actor params':>14}{'critic ms':>11}{'actor ms':>10}"
+    if args.compile:
+        head += f"{'critic ms (compiled)':>22}{'actor ms (compiled)':>21}{'compile s':>11}"
+    print(head)
     for kind in ACTORS:
         torch.manual_seed(0)
         agent = TD3(make_actor(kind, prior, NetConfig(), 1.5), TwinCritic(2 * n + 6, n), 1.5, TD3Config(), dev)
@@ -61,7 +65,17 @@ def main() -> None:
         critic_ms = timed(lambda ag=agent, bt=batch: ag.update_critic(bt), args.iters, args.repeats, dev)
         actor_ms = timed(lambda ag=agent, bt=batch: ag.update_actor(bt[0]), args.iters, args.repeats, dev)
         params = sum(p.numel() for p in agent.actor.parameters())
-        print(f"{kind:<12}{params:>14,}{critic_ms:>11.1f}{actor_ms:>10.1f}")
+        line = f"{kind:<12}{params:>14,}{critic_ms:>11.1f}{actor_ms:>10.1f}"
+        if args.compile:
+            t0 = time.perf_counter()
+            agent.compile()
+            agent.update_critic(batch)
+            agent.update_actor(batch[0])
+            compile_s = time.perf_counter() - t0
+            c_ms = timed(lambda ag=agent, bt=batch: ag.update_critic(bt), args.iters, args.repeats, dev)
+            a_ms = timed(lambda ag=agent, bt=batch: ag.update_actor(bt[0]), args.iters, args.repeats, dev)
+            line += f"{c_ms:>22.1f}{a_ms:>21.1f}{compile_s:>11.0f}"
+        print(line)
 
 
 if __name__ == "__main__":

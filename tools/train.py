@@ -104,6 +104,8 @@ class Trainer:
         self.eval_env = TrackingEnv(self.spec)  # evaluation always runs in PyBullet
         self.a_max = self.env.a_max
         self.agent = build_agent(cfg, self.prior, self.a_max, self.device)
+        if cfg.compile:
+            self.agent.compile()
         state_dim = 2 * self.prior.n + 6
         self.buffer = ReplayBuffer(state_dim, self.prior.n, cfg.td3.buffer_size, self.device)
         self.rng = np.random.default_rng(cfg.seed)
@@ -305,7 +307,7 @@ def parse_sets(items: list[str]) -> dict:
 
 def new_run(args) -> tuple[RunConfig, Path]:
     over = {"robot": args.robot, "actor": args.actor, "seed": args.seed, "device": pick_device(args.device)}
-    over |= {"sim": args.sim, "num_envs": args.num_envs}
+    over |= {"sim": args.sim, "num_envs": args.num_envs, "compile": args.compile}
     if args.updates_per_step is not None:
         over["updates_per_round"] = args.updates_per_step
     for flag, key in (("eval_every", "eval_every"), ("eval_episodes", "eval_episodes")):
@@ -365,6 +367,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
     p.add_argument("--sim", choices=["pybullet", "kinematic"], default="pybullet", help="training simulator")
     p.add_argument("--num-envs", type=int, default=1, help="kinematic twin copies (--sim kinematic)")
+    p.add_argument("--compile", action="store_true", help="torch.compile the networks (slow start; see README)")
     p.add_argument("--updates-per-step", type=int, help="TD3 updates per (vector) step")
     p.add_argument("--warmup", type=int, help="uniform-random warm-up steps")
     p.add_argument("--batch-size", type=int)
