@@ -28,8 +28,12 @@ class TD3:
         self.critic = critic.to(self.device)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
+        # parameter lists are cached: walking the module tree every update costs as much as a small net
+        self.actor_params, self.critic_params = list(self.actor.parameters()), list(self.critic.parameters())
+        self.actor_target_params = list(self.actor_target.parameters())
+        self.critic_target_params = list(self.critic_target.parameters())
+        self.actor_opt = _adam(self.actor_params, cfg.actor_lr)
+        self.critic_opt = _adam(self.critic_params, cfg.critic_lr)
         self.critic_updates = 0
 
     def compile(self) -> None:
@@ -62,9 +66,9 @@ class TD3:
         critic_loss = F.smooth_l1_loss(q1, y) + F.smooth_l1_loss(q2, y)
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
-        nn.utils.clip_grad_norm_(self.critic.parameters(), self.cfg.grad_clip)
+        nn.utils.clip_grad_norm_(self.critic_params, self.cfg.grad_clip)
         self.critic_opt.step()
-        soft_update(self.critic_target, self.critic, self.cfg.tau)
+        soft_update(self.critic_target_params, self.critic_params, self.cfg.tau)
         self.critic_updates += 1
         return {"critic_loss": critic_loss.item(), "q1": q1.mean().item()}
 
@@ -74,9 +78,9 @@ class TD3:
         actor_loss = -q_pi.mean() + self.cfg.action_reg * ((pi / self.a_max) ** 2).mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
-        nn.utils.clip_grad_norm_(self.actor.parameters(), self.cfg.grad_clip)
+        nn.utils.clip_grad_norm_(self.actor_params, self.cfg.grad_clip)
         self.actor_opt.step()
-        soft_update(self.actor_target, self.actor, self.cfg.tau)
+        soft_update(self.actor_target_params, self.actor_params, self.cfg.tau)
         return {"actor_loss": actor_loss.item()}
 
     @torch.no_grad()
@@ -105,6 +109,13 @@ class TD3:
 
 
 @torch.no_grad()
-def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    for t, s in zip(target.parameters(), source.parameters()):
-        t.lerp_(s, tau)
+def soft_update(target: list[torch.Tensor], source: list[torch.Tensor], tau: float) -> None:
+    """θ' ← τ θ + (1 − τ) θ' for every parameter, in one fused call."""
+    torch._foreach_lerp_(target, source, tau)
+
+
+def _adam(params: list[torch.Tensor], lr: float) -> torch.optim.Adam:
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)  # one kernel for all parameters
+    except (RuntimeError, TypeError):
+        return torch.optim.Adam(params, lr=lr, foreach=True)
