@@ -215,22 +215,39 @@ def make_actor(kind: str, prior: StructuralPrior, net: NetConfig, a_max: float) 
 
 
 class TwinCritic(nn.Module):
-    """Two independent Q-networks on [s ‖ a] (256, 256, ReLU) (SPEC §5)."""
+    """Two independent Q-networks on [s ‖ a] (256, 256, ReLU) (SPEC §5).
+
+    The two MLPs' weights are stacked on a leading axis of size 2 and evaluated with one batched
+    matmul per layer: the same two networks as two ``nn.Sequential``s, half the kernel calls.
+    ``q1`` evaluates only the first network (the actor's objective).
+    """
 
     def __init__(self, state_dim: int, action_dim: int, hidden: int = 256):
         super().__init__()
+        dims = [state_dim + action_dim, hidden, hidden, 1]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(dims[:-1], dims[1:]):
+            w, b = torch.empty(2, fan_in, fan_out), torch.empty(2, 1, fan_out)
+            for k in range(2):  # nn.Linear's default initialisation, per network
+                lin = nn.Linear(fan_in, fan_out)
+                w[k], b[k, 0] = lin.weight.detach().T, lin.bias.detach()
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(b))
 
-        def q() -> nn.Sequential:
-            return nn.Sequential(
-                nn.Linear(state_dim + action_dim, hidden),
-                nn.ReLU(),
-                nn.Linear(hidden, hidden),
-                nn.ReLU(),
-                nn.Linear(hidden, 1),
-            )
-
-        self.q1, self.q2 = q(), q()
+    def _mlp(self, x: torch.Tensor, nets: slice) -> torch.Tensor:
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            x = torch.baddbmm(b[nets], x, w[nets])
+            if i < last:
+                x = torch.relu(x)
+        return x.squeeze(-1)
 
     def forward(self, s: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         sa = torch.cat([s, a], dim=-1)
-        return self.q1(sa).squeeze(-1), self.q2(sa).squeeze(-1)
+        q = self._mlp(sa.expand(2, *sa.shape), slice(0, 2))
+        return q[0], q[1]
+
+    def q1(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        sa = torch.cat([s, a], dim=-1)
+        return self._mlp(sa[None], slice(0, 1))[0]

@@ -74,7 +74,7 @@ class TD3:
 
     def update_actor(self, s: torch.Tensor) -> dict[str, float]:
         pi = self.actor(s)
-        q_pi = self.critic.q1(torch.cat([s, pi], dim=-1)).squeeze(-1)
+        q_pi = self.critic.q1(s, pi)
         actor_loss = -q_pi.mean() + self.cfg.action_reg * ((pi / self.a_max) ** 2).mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()

@@ -21,8 +21,22 @@ from tools.train import main as train
 def run(actor: str, steps: int, rerun: bool) -> tuple[float, int]:
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "run"
-        args = ["--actor", actor, "--device", "cpu", "--out", str(out), "--steps", str(steps), "--warmup", "1000",
-                "--eval-every", "1000", "--eval-episodes", "5"] + (["--rerun"] if rerun else [])
+        args = [
+            "--actor",
+            actor,
+            "--device",
+            "cpu",
+            "--out",
+            str(out),
+            "--steps",
+            str(steps),
+            "--warmup",
+            "1000",
+            "--eval-every",
+            "1000",
+            "--eval-episodes",
+            "5",
+        ] + (["--rerun"] if rerun else [])
         t0 = time.perf_counter()
         assert train(args) == 0
         wall = time.perf_counter() - t0

@@ -26,14 +26,17 @@ def test_target_by_hand_truncated_bootstraps_terminated_does_not():
     a_max = 2.0
     agent = TD3(LinearActor(), TwinCritic(2, 1, hidden=4), a_max, cfg)
     # Q'_1(s, a) = s_0 + 2a, Q'_2(s, a) = s_1 + a: set the target critic to these linear maps
-    for q, w in ((agent.critic_target.q1, [1.0, 0.0, 2.0]), (agent.critic_target.q2, [0.0, 1.0, 1.0])):
-        agent.critic_target.__dict__  # noqa: B018
-        q[0].weight.data = torch.tensor([w, [0.0, 0.0, 0.0], [0, 0, 0], [0, 0, 0]])
-        q[0].bias.data.zero_()
-        q[2].weight.data = torch.eye(4)
-        q[2].bias.data.zero_()
-        q[4].weight.data = torch.tensor([[1.0, 0.0, 0.0, 0.0]])
-        q[4].bias.data.zero_()
+    # (ReLU hidden layers pass them through unchanged while they stay positive)
+    with torch.no_grad():
+        w1, w2, w3 = agent.critic_target.weights
+        for b in agent.critic_target.biases:
+            b.zero_()
+        w1.zero_()
+        w1[0, :, 0] = torch.tensor([1.0, 0.0, 2.0])
+        w1[1, :, 0] = torch.tensor([0.0, 1.0, 1.0])
+        w2.copy_(torch.eye(4).expand(2, 4, 4))
+        w3.zero_()
+        w3[:, 0, 0] = 1.0
     # row 0: truncated (terminated = 0, bootstraps); row 1: terminated
     s2 = torch.tensor([[1.5, 0.5], [0.2, 0.1]])
     r = torch.tensor([1.0, 0.5])
@@ -83,3 +86,20 @@ def test_replay_buffer_ring_and_state_dict():
     s, a, r, s2, t = other.sample(64, torch.Generator().manual_seed(0))
     assert s.shape == (64, 3) and set(r.tolist()) <= {2.0, 3.0, 4.0, 5.0}
     assert torch.equal(s2[:, 0], s[:, 0] + 1)
+
+
+def test_twin_critic_is_two_independent_mlps():
+    torch.manual_seed(0)
+    critic = TwinCritic(5, 2, hidden=8)
+    s, a = torch.randn(6, 5), torch.randn(6, 2)
+    q1, q2 = critic(s, a)
+    sa = torch.cat([s, a], dim=-1)
+    for k, q in ((0, q1), (1, q2)):
+        x = sa
+        for i, (w, b) in enumerate(zip(critic.weights, critic.biases)):
+            x = x @ w[k] + b[k]
+            x = torch.relu(x) if i < 2 else x
+        assert torch.allclose(q, x[:, 0], atol=1e-6)
+    assert torch.allclose(critic.q1(s, a), q1, atol=1e-6) and not torch.allclose(q1, q2)
+    (q1.sum()).backward()
+    assert critic.weights[0].grad[1].abs().sum() == 0 and critic.weights[0].grad[0].abs().sum() > 0
