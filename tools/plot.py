@@ -1,0 +1,68 @@
+"""Learning curves of one or more runs: evaluation success, RMSE and return against steps, with the
+DLS reference of each run as a dashed line.
+
+    .venv/bin/python -m tools.plot runs/iiwa_gt_quick_seed0 runs/iiwa_mlp_quick_seed0 --out curves.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from structprior.errors import StructPriorError  # noqa: E402
+from tools.common import run_cli  # noqa: E402
+
+PANELS = (("success", "success rate"), ("rmse", "tracking RMSE (m)"), ("return", "episode return"))
+
+
+def load_run(run: Path) -> tuple[str, list[dict], dict]:
+    metrics = run / "metrics.jsonl"
+    if not metrics.is_file():
+        raise StructPriorError(f"{run} has no metrics.jsonl; give run directories made by `train`")
+    rows = [json.loads(ln) for ln in metrics.read_text().splitlines() if ln.strip()]
+    cfg = json.loads((run / "config.json").read_text())
+    ref_path = run / "reference.json"
+    ref = json.loads(ref_path.read_text()) if ref_path.exists() else {}
+    return f"{cfg['actor']} ({cfg['sim'] if 'sim' in cfg else 'pybullet'}, seed {cfg['seed']})", rows, ref
+
+
+def _main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="plot", description=__doc__.split("\n")[0])
+    ap.add_argument("runs", nargs="+", type=Path)
+    ap.add_argument("--out", default="curves.png")
+    args = ap.parse_args(argv)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    refs = []
+    for run in args.runs:
+        label, rows, ref = load_run(run)
+        steps = [r["step"] for r in rows]
+        for ax, (key, _) in zip(axes, PANELS):
+            ax.plot(steps, [r[key] for r in rows], marker="o", ms=3, label=label)
+        refs.append(ref)
+    for ax, (key, _) in zip(axes, PANELS):
+        for i, ref in enumerate(refs):
+            if key in ref:  # runs on one robot share the held-out targets, hence one DLS line
+                ax.axhline(ref[key]["mean"], ls="--", lw=1, color="k", label="DLS reference" if i == 0 else None)
+    for ax, (_, title) in zip(axes, PANELS):
+        ax.set_xlabel("environment steps")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axes[1].set_yscale("log")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(args.out, dpi=110)
+    print(f"wrote {args.out}")
+    return 0
+
+
+main = run_cli(_main, "plot")
+
+if __name__ == "__main__":
+    sys.exit(main())
