@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -18,6 +16,7 @@ import numpy as np
 
 from structprior.chain import Chain
 from structprior.errors import StructPriorError
+from structprior.files import atomic_write_text
 
 SCHEMA_VERSION = 1
 SYMMETRY_VALUE = 0.1
@@ -200,29 +199,6 @@ def _check_shapes(kw: dict, n: int, where: str) -> None:
             raise StructPriorError(f"{where}: field '{k}' has shape {kw[k].shape}, expected {shape} for N = {n}")
         if not np.all(np.isfinite(kw[k])):
             raise StructPriorError(f"{where}: field '{k}' holds NaN or inf")
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` so a reader sees the old file or the new one, never half of it."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file ordinary permissions
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def chain_reach(chain: Chain) -> float:

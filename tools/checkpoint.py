@@ -6,15 +6,13 @@ so a pickle that would run code is refused. Schema, robot and actor are checked 
 
 from __future__ import annotations
 
-import os
 import pickle
-import tempfile
 from pathlib import Path
 
 import torch
 
 from structprior.errors import StructPriorError
-from structprior.prior import _umask
+from structprior.files import atomic_write
 
 SCHEMA = "structprior.checkpoint"
 VERSION = 1
@@ -22,19 +20,8 @@ CHECKPOINT_NAME = "checkpoint.pt"
 
 
 def save_checkpoint(path: Path, payload: dict) -> None:
-    """Write ``payload`` to a temp file in the same folder, fsync, then rename over ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())
-        with os.fdopen(fd, "wb") as fh:
-            torch.save({"schema": SCHEMA, "version": VERSION, **payload}, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write ``payload`` atomically (temp file in the same folder, fsync, rename over ``path``)."""
+    atomic_write(path, lambda fh: torch.save({"schema": SCHEMA, "version": VERSION, **payload}, fh))
 
 
 def resolve_checkpoint(path_or_dir: str | Path) -> Path:

@@ -16,7 +16,8 @@ from envs import TrackingEnv
 from envs.dls import DLSController
 from envs.evaluation import STABILITY_LEVELS, evaluate_policy, format_table, stability_study
 from structprior.errors import StructPriorError
-from structprior.prior import StructuralPrior, atomic_write_text
+from structprior.files import atomic_write_text
+from structprior.prior import StructuralPrior
 from tools.checkpoint import load_checkpoint, resolve_checkpoint
 from tools.common import run_cli
 from tools.train import ActorPolicy

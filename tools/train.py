@@ -31,7 +31,8 @@ from envs.dls import DLSController
 from envs.evaluation import evaluate_policy
 from envs.kinematic_env import KinematicTrackingVectorEnv
 from structprior.errors import StructPriorError
-from structprior.prior import StructuralPrior, atomic_write_text
+from structprior.files import atomic_write_text
+from structprior.prior import StructuralPrior
 from tools.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
 from tools.common import chain_and_prior, run_cli
 
