@@ -25,3 +25,11 @@ def test_stability_study_levels():
     assert list(out) == [0.05, 0.25]
     assert out[0.05]["stability_success"]["mean"] == 1.0
     env.close()
+
+
+def test_evaluate_dls_command(capsys):
+    from tools.evaluate import main
+
+    assert main(["dls", "--robot", "ur5", "--episodes", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "dls on ur5" in out and "rmse" in out

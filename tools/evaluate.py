@@ -38,9 +38,25 @@ def load_policy(path: str) -> tuple[ActorPolicy, RunConfig, dict]:
     return ActorPolicy(actor), cfg, ck
 
 
+def evaluate_dls(args) -> int:
+    """`evaluate dls --robot R`: the reference controller's table (and stability study) alone."""
+    env = TrackingEnv(args.robot or "iiwa")
+    dls = DLSController.for_env(env)
+    summary = {"dls": evaluate_policy(env, dls, args.episodes)[0]}
+    print(f"dls on {env.spec_robot.name}, {args.episodes} held-out episodes")
+    print(format_table(summary))
+    if args.stability:
+        study = stability_study(env, dls, args.episodes)
+        print("\nstability study (SPEC §7)")
+        print(format_table({f"σ_q={s:.2f}": v for s, v in study.items()}))
+    env.close()
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="evaluate", description=__doc__.split("\n")[0])
-    p.add_argument("run", metavar="RUN_DIR_OR_CHECKPOINT")
+    p.add_argument("run", metavar="RUN_DIR_OR_CHECKPOINT", help="or 'dls' for the reference controller alone")
+    p.add_argument("--robot", help="robot for 'dls' (default iiwa)")
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--stability", action="store_true", help="run the SPEC §7 perturbation study too")
     return p
@@ -50,6 +66,8 @@ def _main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     if args.episodes <= 0:
         raise StructPriorError(f"--episodes must be positive, got {args.episodes}")
+    if args.run == "dls":
+        return evaluate_dls(args)
     policy, cfg, ck = load_policy(args.run)
     env = TrackingEnv(cfg.robot)
     dls = DLSController.for_env(env)
