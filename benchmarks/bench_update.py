@@ -42,6 +42,7 @@ def main() -> None:
     ap.add_argument("--iters", type=int, default=10)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--robot", default="iiwa")
+    ap.add_argument("--actors", nargs="+", default=list(ACTORS), choices=list(ACTORS))
     ap.add_argument("--compile", action="store_true", help="also time torch.compile'd networks (side by side)")
     args = ap.parse_args()
     spec = robots.get(args.robot)
@@ -52,7 +53,7 @@ def main() -> None:
     if args.compile:
         head += f"{'critic ms (compiled)':>22}{'actor ms (compiled)':>21}{'compile s':>11}"
     print(head)
-    for kind in ACTORS:
+    for kind in args.actors:
         torch.manual_seed(0)
         agent = TD3(make_actor(kind, prior, NetConfig(), 1.5), TwinCritic(2 * n + 6, n), 1.5, TD3Config(), dev)
         batch = (
