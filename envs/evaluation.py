@@ -50,10 +50,16 @@ def summarize(rows: Iterable[dict[str, float]]) -> dict[str, dict[str, float]]:
     return out
 
 
+def run_episodes(
+    env: TrackingEnv, policy, episodes: int = 20, init_noise_std: float = 0.0, seed0: int = HELD_OUT_SEED
+) -> list[EpisodeRecorder]:
+    return [run_episode(env, policy, seed0 + i, init_noise_std) for i in range(episodes)]
+
+
 def evaluate_policy(
     env: TrackingEnv, policy, episodes: int = 20, init_noise_std: float = 0.0, seed0: int = HELD_OUT_SEED
 ) -> tuple[dict[str, dict[str, float]], list[dict[str, float]]]:
-    rows = [run_episode(env, policy, seed0 + i, init_noise_std).metrics() for i in range(episodes)]
+    rows = [r.metrics() for r in run_episodes(env, policy, episodes, init_noise_std, seed0)]
     return summarize(rows), rows
 
 

@@ -83,6 +83,7 @@ class EpisodeRecorder:
         self.p_ee: list[np.ndarray] = []
         self.p_ref: list[np.ndarray] = []
         self.q: list[np.ndarray] = []
+        self.obs: list[np.ndarray] = []
         self.rewards: list[float] = []
         self.actions: list[np.ndarray] = []
         self.goal = np.zeros(3)
@@ -95,6 +96,7 @@ class EpisodeRecorder:
 
     def _add(self, obs: np.ndarray, info: dict) -> None:
         n = self.n
+        self.obs.append(np.asarray(obs, dtype=np.float32))
         self.q.append(np.asarray(obs[:n], dtype=float))
         self.p_ee.append(np.asarray(obs[2 * n : 2 * n + 3], dtype=float))
         self.p_ref.append(np.asarray(info["p_ref"], dtype=float))
@@ -109,6 +111,7 @@ class EpisodeRecorder:
             "p_ee": np.array(self.p_ee),
             "p_ref": np.array(self.p_ref),
             "q": np.array(self.q),
+            "obs": np.array(self.obs),
             "goal": self.goal,
             "rewards": np.array(self.rewards),
             "actions": np.array(self.actions).reshape(-1, self.n),

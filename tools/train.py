@@ -28,7 +28,7 @@ from agents.actors import ACTORS
 from agents.config import PRESETS
 from envs import TrackingEnv
 from envs.dls import DLSController
-from envs.evaluation import evaluate_policy
+from envs.evaluation import evaluate_policy, run_episodes, summarize
 from envs.kinematic_env import KinematicTrackingVectorEnv
 from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
@@ -153,13 +153,13 @@ class Trainer:
     # --- evaluation ---------------------------------------------------------------------------
     def evaluate(self) -> dict:
         policy = ActorPolicy(self.agent.actor, self.device)
-        summary, _ = evaluate_policy(self.eval_env, policy, self.cfg.eval_episodes)
+        episodes = run_episodes(self.eval_env, policy, self.cfg.eval_episodes)
         self.agent.actor.train()
-        row = summary_row(self.step, summary)
+        row = summary_row(self.step, summarize(r.metrics() for r in episodes))
         _append_jsonl(self.run_dir / "metrics.jsonl", row)
         self.last_eval = {"success": row["success"], "rmse": row["rmse"]}
-        if self.logger:
-            self.logger.evaluation(self.step, self, row)
+        if self.logger:  # the first held-out episode doubles as the recorded rollout
+            self.logger.evaluation(self.step, self, row, episodes[0])
         return row
 
     def metrics_at(self, step: int) -> bool:

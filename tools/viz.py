@@ -130,43 +130,31 @@ def log_biases(rec: rr.RecordingStream, actor: torch.nn.Module) -> None:
                 rec.log(f"bias/layer{layer}/alpha/head{h}", rr.Scalars(float(mod.alpha[h])))
 
 
-def log_rollout(rec, env, policy, tree: rru.UrdfTree, seed: int, actor: torch.nn.Module | None = None) -> dict:
-    """One held-out episode on the ``control_step`` timeline; returns its metrics."""
-    from envs.evaluation import run_episode
-
-    seen: list[np.ndarray] = []
-    act = policy.act if hasattr(policy, "act") else policy
-
-    class Watched:  # keeps every observation the policy acted on, for the attention views
-        def reset(self, obs):
-            if hasattr(policy, "reset"):
-                policy.reset(obs)
-
-        def act(self, obs):
-            seen.append(np.asarray(obs, dtype=np.float32))
-            return act(obs)
-
-    rec_ep = run_episode(env, Watched(), seed)
-    arr = rec_ep.arrays()
+def log_rollout(rec, env, episode, tree: rru.UrdfTree, actor: torch.nn.Module | None = None) -> dict:
+    """A recorded episode (:class:`EpisodeRecorder`) on the ``control_step`` timeline; returns its metrics."""
+    arr = episode.arrays()
+    seen = arr["obs"][:-1]  # the observations the policy acted on
     joints = [tree.get_joint_by_name(n) for n in env.chain.names]
     p0, goal = arr["p_ee"][0], arr["goal"]
     rec.log("rollout/target", rr.Points3D([goal], radii=0.02, colors=[40, 200, 60]))
     rec.log("rollout/reference", rr.LineStrips3D([[p0, goal]], radii=0.003, colors=[120, 120, 255]))
-    want_attention = actor is not None and hasattr(actor, "biases")
+    maps = None
+    if actor is not None and hasattr(actor, "biases") and len(seen):
+        with torch.no_grad():  # one batched pass over the whole episode, not one call per step
+            obs = torch.as_tensor(seen, device=next(actor.parameters()).device)
+            _, layer_maps = actor.encode(obs, return_attention=True)
+        maps = [m.cpu().numpy() for m in layer_maps]  # each (T, H, N, N)
     for k, q in enumerate(arr["q"]):
         rec.set_time("control_step", sequence=k)
         for j, qi in zip(joints, q):
             rec.log("transforms", j.compute_transform(float(qi), clamp=False))
         rec.log("rollout/ee_path", rr.LineStrips3D([arr["p_ee"][: k + 1]], radii=0.004, colors=[255, 80, 40]))
         rec.log("rollout/p_ref", rr.Points3D([arr["p_ref"][k]], radii=0.01, colors=[120, 120, 255]))
-        if want_attention and k < len(seen):
-            with torch.no_grad():
-                s = torch.as_tensor(seen[k], device=next(actor.parameters()).device)[None]
-                _, maps = actor.encode(s, return_attention=True)
+        if maps is not None and k < len(seen):
             for layer, m in enumerate(maps):
-                rec.log(f"rollout/attention/layer{layer}", rr.Tensor(m[0].cpu().numpy(), dim_names=["head", "i", "j"]))
+                rec.log(f"rollout/attention/layer{layer}", rr.Tensor(m[k], dim_names=["head", "i", "j"]))
     rec.reset_time()
-    return rec_ep.metrics()
+    return episode.metrics()
 
 
 class TrainingRecorder:
@@ -192,7 +180,7 @@ class TrainingRecorder:
             if k in row:
                 self.rec.log(f"train/{k}", rr.Scalars(float(row[k])))
 
-    def evaluation(self, step: int, trainer, row: dict) -> None:
+    def evaluation(self, step: int, trainer, row: dict, episode) -> None:
         rec = self.rec
         rec.set_time("step", sequence=step)
         for k in ("success", "rmse", "max_deviation"):
@@ -200,11 +188,7 @@ class TrainingRecorder:
         actor = trainer.agent.actor
         if hasattr(actor, "biases"):
             log_biases(rec, actor)
-        from envs.evaluation import HELD_OUT_SEED
-        from tools.train import ActorPolicy
-
-        log_rollout(rec, trainer.eval_env, ActorPolicy(actor, trainer.device), self.tree, HELD_OUT_SEED, actor)
-        actor.train()
+        log_rollout(rec, trainer.eval_env, episode, self.tree, actor)
         rec.set_time("step", sequence=step)
 
     def close(self) -> None:
@@ -216,7 +200,7 @@ class TrainingRecorder:
 def inspect_recording(policy, actor, spec: robots.RobotSpec, out: str | Path, episodes: int = 1) -> list[dict]:
     """`structprior inspect`: rollouts (one per ``episode`` time) and, for GT actors, the biases."""
     from envs import TrackingEnv
-    from envs.evaluation import HELD_OUT_SEED
+    from envs.evaluation import HELD_OUT_SEED, run_episode
 
     rec = open_recording(out, f"inspect_{spec.name}")
     tree = log_urdf(rec, spec.urdf, spec.package_dirs)
@@ -226,7 +210,7 @@ def inspect_recording(policy, actor, spec: robots.RobotSpec, out: str | Path, ep
     rows = []
     for e in range(episodes):
         rec.set_time("episode", sequence=e)
-        rows.append(log_rollout(rec, env, policy, tree, HELD_OUT_SEED + e, actor))
+        rows.append(log_rollout(rec, env, run_episode(env, policy, HELD_OUT_SEED + e), tree, actor))
     env.close()
     rec.flush()
     return rows
