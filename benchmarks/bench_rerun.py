@@ -1,10 +1,12 @@
-"""Cost of `train --rerun`: the same training with and without the recording, alternated.
+"""Cost of `train --rerun`: time spent inside the Rerun recorder as a share of the run, and the
+wall time of the same training with and without the recording, alternated.
 
-    .venv/bin/python benchmarks/bench_rerun.py [--actor gt] [--steps 3000] [--repeats 2]
+    .venv/bin/python benchmarks/bench_rerun.py [--actor gt] [--steps 3000] [--repeats 3]
 
 Evaluations are frequent here (every 1000 steps, 5 episodes), so the recording's per-evaluation
-work (biases, one extra rollout with joint transforms and attention maps) weighs more than in a
-real run; the figure is an upper bound for the presets.
+work (biases, the first evaluation episode's rollout with joint transforms and attention maps)
+weighs more than in a preset run; the share is an upper bound for the presets. On a shared VM the
+wall-clock difference is noisy (±20 % between identical runs here); the recorder's own time is not.
 """
 
 from __future__ import annotations
@@ -15,51 +17,72 @@ import tempfile
 import time
 from pathlib import Path
 
-from tools.train import main as train
+from agents import preset
+from tools.train import Trainer
+from tools.viz import TrainingRecorder
 
 
-def run(actor: str, steps: int, rerun: bool) -> tuple[float, int]:
-    with tempfile.TemporaryDirectory() as d:
-        out = Path(d) / "run"
-        args = [
-            "--actor",
-            actor,
-            "--device",
-            "cpu",
-            "--out",
-            str(out),
-            "--steps",
-            str(steps),
-            "--warmup",
-            "1000",
-            "--eval-every",
-            "1000",
-            "--eval-episodes",
-            "5",
-        ] + (["--rerun"] if rerun else [])
+class TimedRecorder(TrainingRecorder):
+    """The recorder, with the seconds spent in its hooks added up in ``spent``."""
+
+    spent = 0.0
+
+
+def _timed(name: str):
+    def wrapper(self, *args):
         t0 = time.perf_counter()
-        assert train(args) == 0
+        try:
+            return getattr(TrainingRecorder, name)(self, *args)
+        finally:
+            TimedRecorder.spent += time.perf_counter() - t0
+
+    return wrapper
+
+
+for _name in ("start", "scalars", "evaluation", "close"):
+    setattr(TimedRecorder, _name, _timed(_name))
+
+
+def run(actor: str, steps: int, rerun: bool) -> tuple[float, float, int]:
+    cfg = preset(
+        "quick",
+        actor=actor,
+        device="cpu",
+        total_steps=steps,
+        warmup_steps=1000,
+        eval_every=1000,
+        eval_episodes=5,
+        checkpoint_every=10**9,
+    )
+    with tempfile.TemporaryDirectory() as d:
+        TimedRecorder.spent = 0.0
+        trainer = Trainer(cfg, Path(d), TimedRecorder(Path(d), cfg) if rerun else None)
+        t0 = time.perf_counter()
+        trainer.train()
+        trainer.close()
         wall = time.perf_counter() - t0
-        size = (out / "recording.rrd").stat().st_size if rerun else 0
-    return wall, size
+        size = (Path(d) / "recording.rrd").stat().st_size if rerun else 0
+    return wall, TimedRecorder.spent, size
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--actor", default="gt")
     ap.add_argument("--steps", type=int, default=3000)
-    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
-    plain, logged, sizes = [], [], []
+    plain, logged, spent, sizes = [], [], [], []
     for _ in range(args.repeats):
         plain.append(run(args.actor, args.steps, False)[0])
-        wall, size = run(args.actor, args.steps, True)
+        wall, s, size = run(args.actor, args.steps, True)
         logged.append(wall)
+        spent.append(s / wall)
         sizes.append(size)
     p, lg = statistics.median(plain), statistics.median(logged)
     print(f"\n{args.actor}, {args.steps} steps, evaluation every 1000 steps, median of {args.repeats}")
-    print(f"without --rerun {p:8.1f} s\nwith --rerun    {lg:8.1f} s   overhead {100 * (lg / p - 1):+.1f} %")
-    print(f"recording size  {statistics.median(sizes) / 1e6:8.1f} MB")
+    print(f"time inside the recorder   {100 * statistics.median(spent):5.1f} % of the run")
+    print(f"wall without / with --rerun {p:.1f} s / {lg:.1f} s ({100 * (lg / p - 1):+.1f} %)")
+    print(f"recording size             {statistics.median(sizes) / 1e6:5.1f} MB")
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import time
@@ -292,6 +293,17 @@ def install_signal_handlers(trainer: Trainer) -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
+def set_threads(threads: int | None) -> None:
+    """On a 2-core machine one torch thread trains faster than two: PyBullet, Rerun's writer and a
+    second OpenMP thread otherwise fight for the cores (GT quick steps: 1.57× faster measured)."""
+    if threads is None and (os.cpu_count() or 1) <= 2:
+        threads = 1
+    if threads is not None:
+        if threads <= 0:
+            raise StructPriorError(f"--threads must be positive, got {threads}")
+        torch.set_num_threads(threads)
+
+
 def parse_sets(items: list[str]) -> dict:
     """``--set actor_lr=1e-3 --set train_every=1``: any RunConfig/TD3Config field, JSON-typed value."""
     out = {}
@@ -368,6 +380,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
     p.add_argument("--sim", choices=["pybullet", "kinematic"], default="pybullet", help="training simulator")
     p.add_argument("--num-envs", type=int, default=1, help="kinematic twin copies (--sim kinematic)")
+    p.add_argument(
+        "--threads", type=int, help="torch CPU threads (default: 1 on machines with ≤ 2 cores, else torch's default)"
+    )
     p.add_argument("--compile", action="store_true", help="torch.compile the networks (slow start; see README)")
     p.add_argument("--updates-per-step", type=int, help="TD3 updates per (vector) step")
     p.add_argument("--warmup", type=int, help="uniform-random warm-up steps")
@@ -397,6 +412,7 @@ def _main(argv: list[str] | None = None) -> int:
         v = getattr(args, name)
         if v is not None and v <= 0 and not (name == "warmup" and v == 0):
             raise StructPriorError(f"--{name.replace('_', '-')} must be positive, got {v}")
+    set_threads(args.threads)
     if args.resume:
         cfg, run_dir, ck = resumed_run(args)
     else:
