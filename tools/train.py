@@ -117,6 +117,8 @@ class Trainer:
         self.last_eval: dict = {}
         self.logger = logger  # optional hook with .scalars(step, dict) and .evaluation(step, trainer)
         self.stop_requested = False
+        self.t_start = time.perf_counter()
+        self.wall_before = 0.0  # wall seconds of earlier sessions of this run (resume)
 
     # --- persistence --------------------------------------------------------------------------
     def payload(self) -> dict:
@@ -134,6 +136,7 @@ class Trainer:
             "vector_env": self.env.state_dict() if self.cfg.sim == "kinematic" else None,
             "vector_returns": getattr(self, "vec_returns", None),
             "last_eval": self.last_eval,
+            "wall_s": self.wall_before + time.perf_counter() - self.t_start,
         }
 
     def save(self) -> None:
@@ -147,6 +150,8 @@ class Trainer:
         torch.set_rng_state(ck["torch_rng"])
         self.step, self.episode = int(ck["step"]), int(ck["episode"])
         self.last_eval = dict(ck.get("last_eval", {}))
+        self.wall_before = float(ck.get("wall_s", 0.0))
+        self.t_start = time.perf_counter()
         if self.cfg.sim == "kinematic" and ck.get("vector_env") is not None:
             self.env.load_state_dict(ck["vector_env"])
             self.vec_returns = ck["vector_returns"].to(self.device)
@@ -157,6 +162,7 @@ class Trainer:
         episodes = run_episodes(self.eval_env, policy, self.cfg.eval_episodes)
         self.agent.actor.train()
         row = summary_row(self.step, summarize(r.metrics() for r in episodes))
+        row["wall_s"] = self.wall_before + time.perf_counter() - self.t_start  # training wall time so far
         _append_jsonl(self.run_dir / "metrics.jsonl", row)
         self.last_eval = {"success": row["success"], "rmse": row["rmse"]}
         if self.logger:  # the first held-out episode doubles as the recorded rollout
