@@ -181,6 +181,14 @@ class Trainer:
         atomic_write_text(path, json.dumps({"policy": "dls", "episodes": self.cfg.eval_episodes, **summary}, indent=1))
 
     # --- the loop -----------------------------------------------------------------------------
+    def update_round(self, losses: dict) -> dict:
+        """``updates_per_round`` TD3 updates; the last actor loss is kept between delayed updates."""
+        td = self.cfg.td3
+        for _ in range(td.updates_per_round):
+            last_actor = {k: v for k, v in losses.items() if k == "actor_loss"}
+            losses = last_actor | self.agent.update(self.buffer.sample(td.batch_size, self.gen), self.gen)
+        return losses
+
     def run_episode(self) -> dict:
         cfg, td = self.cfg, self.cfg.td3
         obs, _ = self.env.reset(seed=episode_seed(cfg.seed, self.episode))
@@ -195,10 +203,7 @@ class Trainer:
             obs, ep_return, done = obs2, ep_return + r, terminated or truncated
             self.step += 1
             if self.step > td.warmup_steps and self.step % td.train_every == 0:
-                for _ in range(td.updates_per_round):
-                    losses = self.agent.update(self.buffer.sample(td.batch_size, self.gen), self.gen) | {
-                        k: v for k, v in losses.items() if k == "actor_loss"
-                    }
+                losses = self.update_round(losses)
             if self.step % cfg.eval_every == 0:
                 self.evaluate()
             self.bar.update(1)
@@ -242,10 +247,7 @@ class Trainer:
             before = self.step
             self.step += int(live.sum())
             if self.step > td.warmup_steps:
-                for _ in range(td.updates_per_round):
-                    losses = self.agent.update(self.buffer.sample(td.batch_size, self.gen), self.gen) | {
-                        k: v for k, v in losses.items() if k == "actor_loss"
-                    }
+                losses = self.update_round(losses)
             if self.step // cfg.eval_every > before // cfg.eval_every:
                 self.evaluate()
             self.bar.update(self.step - before)
