@@ -29,6 +29,7 @@ import torch  # noqa: E402
 
 import robots  # noqa: E402
 from structprior.prior import StructuralPrior  # noqa: E402
+from tools.common import resolve_robot  # noqa: E402
 
 MATRICES = {"D": "path distance", "C": "range coupling", "S": "symmetry", "P": "P = C − D + S"}
 
@@ -73,15 +74,6 @@ def log_urdf(rec: rr.RecordingStream, urdf: Path, package_dirs: tuple[Path, ...]
     return rru.UrdfTree.from_file_path(urdf)
 
 
-def _spec_for(prior: StructuralPrior) -> robots.RobotSpec | None:
-    urdf = Path(prior.source.get("urdf", ""))
-    for name in robots.names():
-        spec = robots.get(name)
-        if urdf.exists() and urdf.resolve() == spec.urdf.resolve():
-            return spec
-    return None
-
-
 def log_prior_recording(prior: StructuralPrior, path: str | Path) -> None:
     """`structprior build ... --rerun PRIOR.rrd`."""
     rec = open_recording(path, "prior")
@@ -114,7 +106,7 @@ def log_prior_recording(prior: StructuralPrior, path: str | Path) -> None:
     rec.log("chain/links", rr.LineStrips3D([origins], radii=0.004), static=True)
     urdf = Path(prior.source.get("urdf", ""))
     if urdf.is_file():
-        spec = _spec_for(prior)
+        spec, _ = resolve_robot(str(urdf))  # the registry's spec when the URDF is a registered robot's
         log_urdf(rec, urdf, spec.package_dirs if spec else (urdf.parent,))
     rec.flush()
     del rec
