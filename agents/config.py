@@ -58,7 +58,7 @@ class RunConfig:
     device: str = "cpu"
     sim: str = "pybullet"  # or "kinematic": the batched twin (envs.kinematic_env)
     num_envs: int = 1  # kinematic twin copies; PyBullet runs one env
-    compile: bool = False  # torch.compile actor and critics
+    compile: bool = False  # torch.compile actor, critics and (--sim kinematic) the twin's step
     eval_every: int = 10_000
     eval_episodes: int = 20
     checkpoint_every: int = 10_000

@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/bench_sim.py [--robot iiwa] [--repeats 5] [--device cpu]
 
 Medians of ``repeats`` timings, all measured in this one run; the ratio column is against the
-single PyBullet env measured here.
+single PyBullet env measured here. The twin runs eager, then with ``compile=True`` (its compile
+time is not counted: it is paid once per run).
 """
 
 from __future__ import annotations
@@ -59,12 +60,13 @@ def pybullet_workers(robot: str, e: int, repeats: int) -> float:
     return r
 
 
-def twin(robot: str, e: int, repeats: int, device: str) -> float:
-    env = KinematicTrackingVectorEnv(robot, e, device)
+def twin(robot: str, e: int, repeats: int, device: str, compile: bool = False) -> float:
+    """200 steps per timing: one full episode of every copy, its autoresets included."""
+    env = KinematicTrackingVectorEnv(robot, e, device, compile=compile)
     env.reset(seed=0)
     sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
     a = torch.rand(e, env.n, device=device) * 2 - 1
-    return rate(lambda: env.step(a), e, 50, repeats, sync)
+    return rate(lambda: env.step(a), e, env.cfg.episode_steps, repeats, sync)
 
 
 def main() -> None:
@@ -74,6 +76,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, nargs="+", default=[2, 4])
     ap.add_argument("--twin-envs", type=int, nargs="+", default=[1, 64, 1024, 4096])
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile'd twin rows")
     args = ap.parse_args()
     print(f"robot {args.robot}, torch threads {torch.get_num_threads()}, twin device {args.device}")
     print(f"{'simulator':<34}{'env steps/s':>14}{'× PyBullet':>12}")
@@ -85,6 +88,9 @@ def main() -> None:
     for e in args.twin_envs:
         r = twin(args.robot, e, args.repeats, args.device)
         print(f"{f'kinematic twin, E = {e}':<34}{r:>14,.0f}{r / base:>12.1f}")
+    for e in [] if args.no_compile else args.twin_envs:
+        r = twin(args.robot, e, args.repeats, args.device, compile=True)
+        print(f"{f'kinematic twin compiled, E = {e}':<34}{r:>14,.0f}{r / base:>12.1f}")
 
 
 if __name__ == "__main__":

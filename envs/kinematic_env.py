@@ -12,6 +12,11 @@ by the following ``step``, which returns its first observation with reward 0 and
 false). Observations, rewards and flags are torch tensors on the env's device; actions may be
 tensors or arrays. The whole state is a dict of tensors (:meth:`state_dict`), so training can
 checkpoint mid-episode and resume exactly.
+
+``compile=True`` runs the per-step transition (integration, FK, reward) through ``torch.compile``
+(one graph per E; ~10 s to build). It gives the same numbers; on the 2-core CPU it fuses
+pytorch-kinematics' 4×4 products and cuts a step at E = 1024 from ~4.7 ms to ~2 ms
+(``benchmarks/bench_sim.py`` prints both).
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ class KinematicTrackingVectorEnv(VectorEnv):
         device: str | torch.device = "cpu",
         config: TaskConfig | None = None,
         dtype: torch.dtype = torch.float32,
+        compile: bool = False,
     ):
         self.spec_robot = robots.get(robot) if isinstance(robot, str) else robot
         s = self.spec_robot
@@ -57,6 +63,7 @@ class KinematicTrackingVectorEnv(VectorEnv):
         self.pk = build_pk_chain(s, self.device, dtype)
         if list(self.pk.get_joint_parameter_names()) != list(chain.names):
             raise ValueError(f"pytorch-kinematics joint order differs from the chain's for {s.name}")
+        self.ee_frame = int(self.pk.get_frame_indices(s.ee)[0])
         t = dict(device=self.device, dtype=dtype)
         self.lower, self.upper = torch.tensor(chain.lower, **t), torch.tensor(chain.upper, **t)
         self.home = torch.tensor(s.home, **t)
@@ -74,10 +81,15 @@ class KinematicTrackingVectorEnv(VectorEnv):
         self.needs_reset = torch.zeros(E, dtype=torch.bool, device=self.device)
         self.gen = torch.Generator(device=self.device)
         self.gen.manual_seed(0)
+        self.compiled = bool(compile)
+        self._transition = (
+            torch.compile(self._transition_eager, fullgraph=True, dynamic=False) if compile else self._transition_eager
+        )
 
     # --- kinematics ---------------------------------------------------------------------------
     def fk(self, q: torch.Tensor) -> torch.Tensor:
-        return self.pk.forward_kinematics(q).get_matrix()[:, :3, 3]
+        """End-effector positions (B, 3) from pytorch-kinematics' batched FK (all frames, then ours)."""
+        return self.pk.forward_kinematics_tensor(q)[self.ee_frame, :, :3, 3]
 
     def sample_targets(self, k: int) -> torch.Tensor:
         """k reachable targets: FK of uniform in-limits configurations, kept inside the box."""
@@ -120,17 +132,27 @@ class KinematicTrackingVectorEnv(VectorEnv):
         self._reset_idx(torch.arange(self.num_envs, device=self.device), sigma)
         return self.obs(), {"p_ref": self.p0.clone(), "distance": (self.p - self.goal).norm(dim=-1)}
 
-    def reference(self) -> torch.Tensor:
-        frac = (self.t.to(self.dtype) / self.cfg.reference_horizon).clamp(max=1.0)[:, None]
+    def reference(self, t: torch.Tensor | None = None) -> torch.Tensor:
+        t = self.t if t is None else t
+        frac = (t.to(self.dtype) / self.cfg.reference_horizon).clamp(max=1.0)[:, None]
         return self.p0 + frac * (self.goal - self.p0)
 
-    def reward(self) -> tuple[torch.Tensor, torch.Tensor]:
-        c = self.cfg
-        d = (self.p - self.goal).norm(dim=-1)
+    def reward(self, p: torch.Tensor | None = None, t: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        c, p = self.cfg, self.p if p is None else p
+        d = (p - self.goal).norm(dim=-1)
         r_goal = -torch.tanh(d) + torch.exp(-c.goal_exp_scale * d)
-        r_track = torch.exp(-c.track_exp_scale * (self.p - self.reference()).norm(dim=-1))
+        r_track = torch.exp(-c.track_exp_scale * (p - self.reference(t)).norm(dim=-1))
         success = d < c.success_threshold
         return c.w_goal * r_goal + c.w_track * r_track + c.w_success * success.to(self.dtype), d
+
+    def _transition_eager(self, q: torch.Tensor, a: torch.Tensor, t: torch.Tensor):
+        """One control step of every env, a pure function of tensors (what ``compile`` compiles)."""
+        a = a.clamp(-self.a_max, self.a_max)
+        dt = self.cfg.control_dt
+        q_new = torch.maximum(torch.minimum(q + a * dt, self.upper), self.lower)
+        p, t = self.fk(q_new), t + 1
+        reward, d = self.reward(p, t)
+        return q_new, (q_new - q) / dt, p, t, reward, d
 
     def step(self, actions):
         a = torch.as_tensor(actions, device=self.device, dtype=self.dtype)
@@ -139,14 +161,7 @@ class KinematicTrackingVectorEnv(VectorEnv):
         if not torch.isfinite(a).all():
             raise ValueError("actions hold NaN or inf")
         done_before = self.needs_reset.clone()
-        a = a.clamp(-self.a_max, self.a_max)
-        dt = self.cfg.control_dt
-        q_new = torch.maximum(torch.minimum(self.q + a * dt, self.upper), self.lower)
-        self.qd = (q_new - self.q) / dt
-        self.q = q_new
-        self.p = self.fk(self.q)
-        self.t += 1
-        reward, d = self.reward()
+        self.q, self.qd, self.p, self.t, reward, d = self._transition(self.q, a, self.t)
         success = d < self.cfg.success_threshold
         terminated = success & self.cfg.terminate_on_success
         truncated = (self.t >= self.cfg.episode_steps) & ~terminated

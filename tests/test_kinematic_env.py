@@ -94,3 +94,18 @@ def test_bad_actions():
         env.step(torch.zeros(3, 7))
     with pytest.raises(ValueError, match="NaN"):
         env.step(torch.full((2, 7), float("nan")))
+
+
+def test_compiled_step_gives_the_eager_numbers():
+    eager = KinematicTrackingVectorEnv("panda", 8, config=TaskConfig(episode_steps=5))
+    comp = KinematicTrackingVectorEnv("panda", 8, config=TaskConfig(episode_steps=5), compile=True)
+    eager.reset(seed=4)
+    comp.reset(seed=4)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(12):  # crosses two autoresets
+        act = torch.rand(8, 7, generator=gen) * 3 - 1.5
+        oe, re, te, tre, _ = eager.step(act)
+        oc, rc, tc, trc, _ = comp.step(act)
+        torch.testing.assert_close(oc, oe, atol=1e-6, rtol=0)
+        torch.testing.assert_close(rc, re, atol=1e-6, rtol=0)
+        assert torch.equal(te, tc) and torch.equal(tre, trc)

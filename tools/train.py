@@ -100,7 +100,7 @@ class Trainer:
         _, self.prior, self.spec = chain_and_prior(cfg.robot)
         self.device = cfg.device
         if cfg.sim == "kinematic":
-            self.env = KinematicTrackingVectorEnv(self.spec, cfg.num_envs, self.device)
+            self.env = KinematicTrackingVectorEnv(self.spec, cfg.num_envs, self.device, compile=cfg.compile)
         else:
             self.env = TrackingEnv(self.spec)
         self.eval_env = TrackingEnv(self.spec)  # evaluation always runs in PyBullet
