@@ -73,11 +73,16 @@ class TD3:
         return {"critic_loss": critic_loss.item(), "q1": q1.mean().item()}
 
     def update_actor(self, s: torch.Tensor) -> dict[str, float]:
-        pi = self.actor(s)
-        q_pi = self.critic.q1(s, pi)
-        actor_loss = -q_pi.mean() + self.cfg.action_reg * ((pi / self.a_max) ** 2).mean()
-        self.actor_opt.zero_grad(set_to_none=True)
-        actor_loss.backward()
+        # the critic is a fixed function here: freezing it skips its weight gradients (~1/6 of the work)
+        _set_requires_grad(self.critic_params, False)
+        try:
+            pi = self.actor(s)
+            q_pi = self.critic.q1(s, pi)
+            actor_loss = -q_pi.mean() + self.cfg.action_reg * ((pi / self.a_max) ** 2).mean()
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.backward()
+        finally:
+            _set_requires_grad(self.critic_params, True)
         nn.utils.clip_grad_norm_(self.actor_params, self.cfg.grad_clip)
         self.actor_opt.step()
         soft_update(self.actor_target_params, self.actor_params, self.cfg.tau)
@@ -112,6 +117,11 @@ class TD3:
 def soft_update(target: list[torch.Tensor], source: list[torch.Tensor], tau: float) -> None:
     """θ' ← τ θ + (1 − τ) θ' for every parameter, in one fused call."""
     torch._foreach_lerp_(target, source, tau)
+
+
+def _set_requires_grad(params: list[torch.Tensor], flag: bool) -> None:
+    for p in params:
+        p.requires_grad_(flag)
 
 
 def _adam(params: list[torch.Tensor], lr: float) -> torch.optim.Adam:

@@ -75,6 +75,24 @@ def test_policy_delay_and_soft_updates():
         assert torch.allclose(v, 0.25 * act[k] + 0.75 * actor_t_before[k], atol=1e-6)
 
 
+def test_actor_update_freezes_the_critic_but_not_its_gradient_path():
+    cfg = TD3Config(action_reg=0.1, grad_clip=1e9)
+    torch.manual_seed(1)
+    agent = TD3(nn.Sequential(nn.Linear(4, 2), nn.Tanh()), TwinCritic(4, 2, 8), 1.0, cfg)
+    s = torch.randn(32, 4)
+    # the actor gradient by plain autograd, with the critic's parameters left trainable
+    ref = copy.deepcopy(agent.actor)
+    pi = ref(s)
+    loss = -agent.critic.q1(s, pi).mean() + 0.1 * (pi**2).mean()
+    grads = torch.autograd.grad(loss, list(ref.parameters()))
+    critic_before = copy.deepcopy(agent.critic.state_dict())
+    agent.update_actor(s)
+    assert all(p.grad is None and p.requires_grad for p in agent.critic.parameters())
+    assert all(torch.equal(critic_before[k], v) for k, v in agent.critic.state_dict().items())
+    for p, g in zip(agent.actor.parameters(), grads):
+        torch.testing.assert_close(p.grad, g)
+
+
 def test_replay_buffer_ring_and_state_dict():
     buf = ReplayBuffer(3, 2, capacity=4)
     for i in range(6):
