@@ -2,11 +2,14 @@
 PyBullet training and kinematic-twin training, run side by side (one torch thread each).
 
     .venv/bin/python benchmarks/bench_time_to_success.py [--actor mlp] [--target 0.9] [--budget 900]
+        [--eval-every 2000] [--compile] [--out DIR]
 
 Each run is a `train` process with the `quick` preset (the twin: --num-envs 16, 4 updates per
-vector step, the same batch and learning rate) and evaluation every 2000 steps on 10 held-out
-targets; a run stops at the target or when ``budget`` seconds have passed. Times come from the
-``wall_s`` column of metrics.jsonl (training time, evaluations included).
+vector step, the same batch and learning rate) and evaluation every ``eval_every`` steps on 10
+held-out targets (``--compile`` passes `train --compile` to both); a run stops at the target or
+when ``budget`` seconds have passed. Times come from the ``wall_s`` column of metrics.jsonl
+(training time, evaluations included). ``--out`` keeps the two run directories (default: a
+temporary directory) so that `python -m tools.plot` can draw their curves.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def launch(out: Path, actor: str, sim: list[str]) -> subprocess.Popen:
+def launch(out: Path, actor: str, sim: list[str], eval_every: int) -> subprocess.Popen:
     cmd = [
         sys.executable,
         "-m",
@@ -39,13 +42,15 @@ def launch(out: Path, actor: str, sim: list[str]) -> subprocess.Popen:
         "--steps",
         "1000000",
         "--eval-every",
-        "2000",
+        str(eval_every),
         "--out",
         str(out),
         *sim,
     ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    log = out.with_suffix(".log").open("w")  # train's progress bar and errors, beside the run directory
+    return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
 
 
 def rows(out: Path) -> list[dict]:
@@ -58,11 +63,21 @@ def main() -> None:
     ap.add_argument("--actor", default="mlp")
     ap.add_argument("--target", type=float, default=0.9)
     ap.add_argument("--budget", type=float, default=900.0)
+    ap.add_argument("--eval-every", type=int, default=2000)
+    ap.add_argument("--compile", action="store_true", help="train --compile (both runs)")
+    ap.add_argument("--out", help="keep the run directories under OUT/pybullet and OUT/kinematic")
     args = ap.parse_args()
-    sims = {"pybullet": [], "kinematic": ["--sim", "kinematic", "--num-envs", "16", "--updates-per-step", "4"]}
-    with tempfile.TemporaryDirectory() as d:
+    extra = ["--compile"] if args.compile else []
+    sims = {
+        "pybullet": extra,
+        "kinematic": ["--sim", "kinematic", "--num-envs", "16", "--updates-per-step", "4", *extra],
+    }
+    if args.out and Path(args.out).exists() and any(Path(args.out).iterdir()):
+        sys.exit(f"--out {args.out} exists and is not empty; pick another directory")
+    with tempfile.TemporaryDirectory() as tmp:
+        d = args.out or tmp
         outs = {k: Path(d) / k for k in sims}
-        procs = {k: launch(outs[k], args.actor, v) for k, v in sims.items()}
+        procs = {k: launch(outs[k], args.actor, v, args.eval_every) for k, v in sims.items()}
         t0, hit = time.time(), {}
         while time.time() - t0 < args.budget and len(hit) < len(sims):
             time.sleep(5)
@@ -76,7 +91,8 @@ def main() -> None:
             p.terminate()
             p.wait()
         print(
-            f"{args.actor}: first held-out success ≥ {args.target:.2f} (budget {args.budget:.0f} s each, run together)"
+            f"{args.actor}{' (compiled)' if args.compile else ''}: first held-out success ≥ {args.target:.2f} "
+            f"(budget {args.budget:.0f} s each, run together, evaluation every {args.eval_every} steps)"
         )
         print(f"{'training sim':<12}{'wall s':>9}{'env steps':>11}{'best success':>14}")
         for k in sims:

@@ -25,9 +25,10 @@ def test_fk_matches_pinocchio(robot):
     assert np.abs(p - ref).max() < 1e-6
 
 
-@pytest.mark.parametrize("robot", ["iiwa", "ur5"])
+@pytest.mark.parametrize("robot", ["iiwa", "panda", "ur5"])
 def test_trajectory_gap_to_pybullet_is_small(robot):
-    """Same start and action sequence: the twin (no dynamics) stays within 5 mm of PyBullet."""
+    """Same start and action sequence: the twin (no dynamics) stays within 5 mm of PyBullet
+    (measured: 1.4 / 1.5 / 0.5 mm at most for iiwa / panda / ur5)."""
     pb = TrackingEnv(robot)
     kin = KinematicTrackingVectorEnv(robot, 1, dtype=torch.float64)
     obs, _ = pb.reset(seed=0)
