@@ -2,6 +2,7 @@
 DLS reference of each run as a dashed line.
 
     .venv/bin/python -m tools.plot runs/iiwa_gt_quick_seed0 runs/iiwa_mlp_quick_seed0 --out curves.png
+    .venv/bin/python -m tools.plot RUN_A RUN_B --x wall     # against training wall-clock (minutes)
 """
 
 from __future__ import annotations
@@ -37,21 +38,24 @@ def _main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="plot", description=__doc__.split("\n")[0])
     ap.add_argument("runs", nargs="+", type=Path)
     ap.add_argument("--out", default="curves.png")
+    ap.add_argument("--x", choices=["steps", "wall"], default="steps", help="x axis: env steps or wall minutes")
     args = ap.parse_args(argv)
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     refs = []
     for run in args.runs:
         label, rows, ref = load_run(run)
-        steps = [r["step"] for r in rows]
+        if args.x == "wall" and any("wall_s" not in r for r in rows):
+            raise StructPriorError(f"{run}/metrics.jsonl has no wall_s column (older run); plot it with --x steps")
+        xs = [r["wall_s"] / 60 if args.x == "wall" else r["step"] for r in rows]
         for ax, (key, _) in zip(axes, PANELS):
-            ax.plot(steps, [r[key] for r in rows], marker="o", ms=3, label=label)
+            ax.plot(xs, [r[key] for r in rows], marker="o", ms=3, label=label)
         refs.append(ref)
     for ax, (key, _) in zip(axes, PANELS):
         for i, ref in enumerate(refs):
             if key in ref:  # runs on one robot share the held-out targets, hence one DLS line
                 ax.axhline(ref[key]["mean"], ls="--", lw=1, color="k", label="DLS reference" if i == 0 else None)
     for ax, (_, title) in zip(axes, PANELS):
-        ax.set_xlabel("environment steps")
+        ax.set_xlabel("training wall-clock (min)" if args.x == "wall" else "environment steps")
         ax.set_title(title)
         ax.grid(alpha=0.3)
     axes[1].set_yscale("log")
