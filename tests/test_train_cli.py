@@ -13,6 +13,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from agents import NetConfig, make_actor
+from structprior.prior import StructuralPrior
 from tools.checkpoint import load_checkpoint
 from tools.evaluate import main as evaluate_main
 from tools.train import main as train_main
@@ -199,3 +201,17 @@ def test_kinematic_training_resumes_exactly_and_evaluates_in_pybullet(tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a)
     rows = [json.loads(x) for x in (ref / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows][-1] == 4800 and "rmse" in rows[0]  # PyBullet evaluation rows
+
+
+def test_compiled_kinematic_run_saves_plain_weights_that_evaluate(tmp_path, capsys):
+    run = tmp_path / "compiled"
+    args = ["--actor", "mlp", "--sim", "kinematic", "--num-envs", "8", "--compile", "--out", str(run)]
+    p = train_proc(*args, "--steps", "1600", "--warmup", "400", "--batch-size", "32", "--eval-every", "1600")
+    assert p.wait(timeout=400) == 0, p.stderr.read()[-2000:]
+    ck = load_checkpoint(run, robot="iiwa", actor="mlp")
+    assert ck["config"]["compile"] and ck["step"] == 1600
+    plain = make_actor("mlp", StructuralPrior.from_dict(ck["prior"]), NetConfig(), ck["a_max"])
+    assert set(ck["agent"]["actor"]) == set(plain.state_dict())  # no torch.compile wrapper prefixes
+    capsys.readouterr()
+    assert evaluate_main([str(run), "--episodes", "1"]) == 0
+    assert "rmse" in capsys.readouterr().out
