@@ -74,7 +74,7 @@ class TD3:
 
     def update_actor(self, s: torch.Tensor) -> dict[str, float]:
         # the critic is a fixed function here: freezing it skips its weight gradients (~1/6 of the work)
-        _set_requires_grad(self.critic_params, False)
+        self.critic.requires_grad_(False)
         try:
             pi = self.actor(s)
             q_pi = self.critic.q1(s, pi)
@@ -82,7 +82,7 @@ class TD3:
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
         finally:
-            _set_requires_grad(self.critic_params, True)
+            self.critic.requires_grad_(True)
         nn.utils.clip_grad_norm_(self.actor_params, self.cfg.grad_clip)
         self.actor_opt.step()
         soft_update(self.actor_target_params, self.actor_params, self.cfg.tau)
@@ -117,11 +117,6 @@ class TD3:
 def soft_update(target: list[torch.Tensor], source: list[torch.Tensor], tau: float) -> None:
     """θ' ← τ θ + (1 − τ) θ' for every parameter, in one fused call."""
     torch._foreach_lerp_(target, source, tau)
-
-
-def _set_requires_grad(params: list[torch.Tensor], flag: bool) -> None:
-    for p in params:
-        p.requires_grad_(flag)
 
 
 def _adam(params: list[torch.Tensor], lr: float) -> torch.optim.Adam:

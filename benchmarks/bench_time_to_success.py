@@ -49,8 +49,8 @@ def launch(out: Path, actor: str, sim: list[str], eval_every: int) -> subprocess
     ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     out.parent.mkdir(parents=True, exist_ok=True)
-    log = out.with_suffix(".log").open("w")  # train's progress bar and errors, beside the run directory
-    return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+    with out.with_suffix(".log").open("w") as log:  # train's progress bar and errors, beside the run directory
+        return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
 
 
 def rows(out: Path) -> list[dict]:

@@ -14,9 +14,9 @@ tensors or arrays. The whole state is a dict of tensors (:meth:`state_dict`), so
 checkpoint mid-episode and resume exactly.
 
 ``compile=True`` runs the per-step transition (integration, FK, reward) through ``torch.compile``
-(one graph per E; ~10 s to build). It gives the same numbers; on the 2-core CPU it fuses
-pytorch-kinematics' 4×4 products and cuts a step at E = 1024 from ~4.7 ms to ~2 ms
-(``benchmarks/bench_sim.py`` prints both).
+(one graph per E; ~10 s to build). It gives the same numbers (tested); on the 2-core CPU it fuses
+the elementwise work around pytorch-kinematics' 4×4 products and took E = 1024 from 200k to 309k
+env steps/s (``benchmarks/bench_sim.py`` prints both).
 """
 
 from __future__ import annotations
@@ -81,7 +81,6 @@ class KinematicTrackingVectorEnv(VectorEnv):
         self.needs_reset = torch.zeros(E, dtype=torch.bool, device=self.device)
         self.gen = torch.Generator(device=self.device)
         self.gen.manual_seed(0)
-        self.compiled = bool(compile)
         self._transition = (
             torch.compile(self._transition_eager, fullgraph=True, dynamic=False) if compile else self._transition_eager
         )
@@ -137,11 +136,11 @@ class KinematicTrackingVectorEnv(VectorEnv):
         frac = (t.to(self.dtype) / self.cfg.reference_horizon).clamp(max=1.0)[:, None]
         return self.p0 + frac * (self.goal - self.p0)
 
-    def reward(self, p: torch.Tensor | None = None, t: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        c, p = self.cfg, self.p if p is None else p
+    def reward(self, p: torch.Tensor, p_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        c = self.cfg
         d = (p - self.goal).norm(dim=-1)
         r_goal = -torch.tanh(d) + torch.exp(-c.goal_exp_scale * d)
-        r_track = torch.exp(-c.track_exp_scale * (p - self.reference(t)).norm(dim=-1))
+        r_track = torch.exp(-c.track_exp_scale * (p - p_ref).norm(dim=-1))
         success = d < c.success_threshold
         return c.w_goal * r_goal + c.w_track * r_track + c.w_success * success.to(self.dtype), d
 
@@ -151,8 +150,9 @@ class KinematicTrackingVectorEnv(VectorEnv):
         dt = self.cfg.control_dt
         q_new = torch.maximum(torch.minimum(q + a * dt, self.upper), self.lower)
         p, t = self.fk(q_new), t + 1
-        reward, d = self.reward(p, t)
-        return q_new, (q_new - q) / dt, p, t, reward, d
+        p_ref = self.reference(t)
+        reward, d = self.reward(p, p_ref)
+        return q_new, (q_new - q) / dt, p, t, p_ref, reward, d
 
     def step(self, actions):
         a = torch.as_tensor(actions, device=self.device, dtype=self.dtype)
@@ -161,11 +161,11 @@ class KinematicTrackingVectorEnv(VectorEnv):
         if not torch.isfinite(a).all():
             raise ValueError("actions hold NaN or inf")
         done_before = self.needs_reset.clone()
-        self.q, self.qd, self.p, self.t, reward, d = self._transition(self.q, a, self.t)
+        self.q, self.qd, self.p, self.t, p_ref, reward, d = self._transition(self.q, a, self.t)
         success = d < self.cfg.success_threshold
         terminated = success & self.cfg.terminate_on_success
         truncated = (self.t >= self.cfg.episode_steps) & ~terminated
-        info = {"p_ref": self.reference(), "distance": d, "is_success": success}
+        info = {"p_ref": p_ref, "distance": d, "is_success": success}
         # next-step autoreset: envs that ended on the previous step start over now
         idx = done_before.nonzero().flatten()
         self._reset_idx(idx, self.cfg.init_noise_std)
