@@ -1,5 +1,6 @@
-"""The four actors of SPEC §4. Each maps s (B, 2N+6) → a ∈ [−a_max, a_max]^N and is built from a
-:class:`StructuralPrior`, so it works for any N.
+"""The four actors of method §4. Each maps s (B, D) → a ∈ [−a_max, a_max]^N and is built from a
+:class:`StructuralPrior` and the environment's :class:`ObsLayout`, so it works for any N and any
+observation that has the fields q, qd, p_ee and goal (the graph actors read them by name).
 
 MLP      flat state → 256 → 256 → N
 GNN      node features → node MLP → 2 gated message-passing layers → readout → head
@@ -17,6 +18,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from agents.config import NetConfig
+from structprior.layout import ObsLayout
 from structprior.nn import NodeFeatureEncoder, StructuralAttentionBias
 from structprior.prior import StructuralPrior
 
@@ -31,7 +33,7 @@ def sinusoidal_encoding(n: int, d: int) -> torch.Tensor:
 
 
 class ReadoutHead(nn.Module):
-    """[mean_i f_i ‖ max_i f_i] → 256 (ELU) → N, then a_max · tanh (SPEC §4)."""
+    """[mean_i f_i ‖ max_i f_i] → 256 (ELU) → N, then a_max · tanh (method §4)."""
 
     def __init__(self, d: int, hidden: int, n: int, a_max: float):
         super().__init__()
@@ -117,10 +119,10 @@ class EncoderLayer(nn.Module):
 class MLPActor(nn.Module):
     kind = "mlp"
 
-    def __init__(self, prior: StructuralPrior, net: NetConfig, a_max: float):
+    def __init__(self, prior: StructuralPrior, net: NetConfig, a_max: float, layout: ObsLayout):
         super().__init__()
         n, h = prior.n, net.mlp_hidden
-        self.body = nn.Sequential(nn.Linear(2 * n + 6, h), nn.ReLU(), nn.Linear(h, h), nn.ReLU(), nn.Linear(h, n))
+        self.body = nn.Sequential(nn.Linear(layout.dim, h), nn.ReLU(), nn.Linear(h, h), nn.ReLU(), nn.Linear(h, n))
         self.a_max = a_max
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
@@ -130,9 +132,9 @@ class MLPActor(nn.Module):
 class GNNActor(nn.Module):
     kind = "gnn"
 
-    def __init__(self, prior: StructuralPrior, net: NetConfig, a_max: float):
+    def __init__(self, prior: StructuralPrior, net: NetConfig, a_max: float, layout: ObsLayout):
         super().__init__()
-        self.features = NodeFeatureEncoder(prior)
+        self.features = NodeFeatureEncoder(prior, layout)
         self.graph = GraphEncoder(prior, self.features.out_dim, net.gnn_hidden, net.gnn_layers)
         self.head = ReadoutHead(net.gnn_hidden, net.head_hidden, prior.n, a_max)
 
@@ -145,9 +147,9 @@ class TransformerActor(nn.Module):
 
     kind = "transformer"
 
-    def __init__(self, prior: StructuralPrior, net: NetConfig, a_max: float):
+    def __init__(self, prior: StructuralPrior, net: NetConfig, a_max: float, layout: ObsLayout):
         super().__init__()
-        self.features = NodeFeatureEncoder(prior)
+        self.features = NodeFeatureEncoder(prior, layout)
         self.embed = nn.Linear(self.features.out_dim, net.d_model)
         self.register_buffer("pe", sinusoidal_encoding(prior.n, net.d_model))
         self.layers = nn.ModuleList(EncoderLayer(net.d_model, net.heads, net.ff_dim) for _ in range(net.layers))
@@ -162,14 +164,14 @@ class TransformerActor(nn.Module):
 
 
 class GTActor(nn.Module):
-    """GT-TD3's actor (SPEC §4): GNN stage, structurally biased Transformer, gated fusion."""
+    """GT-TD3's actor (method §4): GNN stage, structurally biased Transformer, gated fusion."""
 
     kind = "gt"
 
-    def __init__(self, prior: StructuralPrior, net: NetConfig, a_max: float):
+    def __init__(self, prior: StructuralPrior, net: NetConfig, a_max: float, layout: ObsLayout):
         super().__init__()
         d = net.d_model
-        self.features = NodeFeatureEncoder(prior)
+        self.features = NodeFeatureEncoder(prior, layout)
         self.graph = GraphEncoder(prior, self.features.out_dim, net.gnn_hidden, net.gnn_layers)
         self.w_in = nn.Linear(net.gnn_hidden, d)  # Z = H W_in + b
         self.register_buffer("pe", sinusoidal_encoding(prior.n, d))
@@ -208,14 +210,14 @@ class GTActor(nn.Module):
 ACTORS = {cls.kind: cls for cls in (MLPActor, GNNActor, TransformerActor, GTActor)}
 
 
-def make_actor(kind: str, prior: StructuralPrior, net: NetConfig, a_max: float) -> nn.Module:
+def make_actor(kind: str, prior: StructuralPrior, net: NetConfig, a_max: float, layout: ObsLayout) -> nn.Module:
     if kind not in ACTORS:
         raise ValueError(f"unknown actor '{kind}'; known: {', '.join(ACTORS)}")
-    return ACTORS[kind](prior, net, a_max)
+    return ACTORS[kind](prior, net, a_max, layout)
 
 
 class TwinCritic(nn.Module):
-    """Two independent Q-networks on [s ‖ a] (256, 256, ReLU) (SPEC §5).
+    """Two independent Q-networks on [s ‖ a] (256, 256, ReLU) (method §5).
 
     The two MLPs' weights are stacked on a leading axis of size 2 and evaluated with one batched
     matmul per layer: the same two networks as two ``nn.Sequential``s, half the kernel calls.

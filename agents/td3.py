@@ -1,4 +1,4 @@
-"""TD3 as GT-TD3 trains it (SPEC §5, Table 2), readable top to bottom.
+"""TD3 as GT-TD3 trains it (method §5, Table 2), readable top to bottom.
 
     y   = r + γ (1 − terminated) min_k Q'_k(s', ã)
     ã   = clip(π'(s') + ε, −a_max, a_max),   ε = clip(N(0, (σ a_max)²), −c a_max, c a_max)
@@ -41,7 +41,7 @@ class TD3:
         for net in (self.actor, self.actor_target, self.critic, self.critic_target):
             net.compile()
 
-    # --- the target (SPEC §5) ---------------------------------------------------------------
+    # --- the target (method §5) ---------------------------------------------------------------
     @torch.no_grad()
     def target(self, r, s2, terminated, generator: torch.Generator | None = None) -> torch.Tensor:
         cfg, a_max = self.cfg, self.a_max
@@ -88,13 +88,18 @@ class TD3:
         soft_update(self.actor_target_params, self.actor_params, self.cfg.tau)
         return {"actor_loss": actor_loss.item()}
 
+    # --- exploration: the behaviour policy is the agent's, not the collector's -------------------
     @torch.no_grad()
-    def act(self, s, noise_std: float = 0.0, rng=None):
-        """Deterministic action, plus Gaussian exploration noise of std ``noise_std``·a_max."""
-        a = self.actor(torch.as_tensor(s, dtype=torch.float32, device=self.device)[None])[0].cpu().numpy()
-        if noise_std > 0:
-            a = a + rng.normal(0.0, noise_std * self.a_max, a.shape)
-        return a.clip(-self.a_max, self.a_max)
+    def explore(self, s: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """a = clip(π(s) + N(0, (σ_explore a_max)²), ±a_max) for a batch of states (B, D)."""
+        a = self.actor(s)
+        noise = torch.randn(a.shape, generator=generator, device=a.device) * (self.cfg.exploration_noise * self.a_max)
+        return (a + noise).clamp(-self.a_max, self.a_max)
+
+    def random_actions(self, batch: int, action_dim: int, generator: torch.Generator) -> torch.Tensor:
+        """Uniform actions in ±a_max (the warm-up phase's behaviour policy)."""
+        u = torch.rand(batch, action_dim, generator=generator, device=generator.device)
+        return (u * 2 - 1) * self.a_max
 
     def state_dict(self) -> dict:
         return {

@@ -17,8 +17,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from agents import preset
-from tools.train import Trainer
+from tools.config import preset
+from tools.trainer import build_trainer, resolve_config
 from tools.viz import TrainingRecorder
 
 
@@ -44,19 +44,21 @@ for _name in ("start", "scalars", "evaluation", "close"):
 
 
 def run(actor: str, steps: int, rerun: bool) -> tuple[float, float, int]:
-    cfg = preset(
-        "quick",
-        actor=actor,
-        device="cpu",
-        total_steps=steps,
-        warmup_steps=1000,
-        eval_every=1000,
-        eval_episodes=5,
-        checkpoint_every=10**9,
+    cfg = resolve_config(
+        preset(
+            "quick",
+            actor=actor,
+            device="cpu",
+            total_steps=steps,
+            warmup_steps=1000,
+            eval_every=1000,
+            eval_episodes=5,
+            checkpoint_every=10**9,
+        )
     )
     with tempfile.TemporaryDirectory() as d:
         TimedRecorder.spent = 0.0
-        trainer = Trainer(cfg, Path(d), TimedRecorder(Path(d), cfg) if rerun else None)
+        trainer = build_trainer(cfg, Path(d), TimedRecorder(Path(d), cfg) if rerun else None)
         t0 = time.perf_counter()
         trainer.train()
         trainer.close()

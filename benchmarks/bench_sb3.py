@@ -19,17 +19,17 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
-from agents import preset
 from envs import TrackingEnv
-from tools.train import Trainer
+from tools.config import preset
+from tools.trainer import build_trainer, resolve_config
 
 
 def ours(steps: int, warmup: int) -> float:
     cfg = preset(
         "quick",
         actor="mlp",
+        eval_episodes=1,
         eval_every=10**9,
         checkpoint_every=10**9,
         device="cpu",
@@ -40,11 +40,10 @@ def ours(steps: int, warmup: int) -> float:
         buffer_size=steps,
     )
     with tempfile.TemporaryDirectory() as d:
-        trainer = Trainer(cfg, Path(d))
-        trainer.bar = tqdm(disable=True)
+        trainer = build_trainer(resolve_config(cfg), Path(d))
+        trainer.reference_fn = None  # time the loop, not the DLS reference
         t0 = time.perf_counter()
-        while trainer.step < steps:
-            trainer.run_episode()
+        trainer.train()  # includes one 1-episode evaluation at the end
         rate = trainer.step / (time.perf_counter() - t0)
         trainer.close()
     return rate

@@ -17,6 +17,7 @@ import torch
 import robots
 from agents import TD3, NetConfig, TD3Config, TwinCritic, make_actor
 from agents.actors import ACTORS
+from envs.task import TaskConfig, observation_layout
 from structprior import build_prior, extract_chain
 
 
@@ -48,6 +49,7 @@ def main() -> None:
     spec = robots.get(args.robot)
     prior = build_prior(extract_chain(spec.urdf, ee=spec.ee, base=spec.base), "urdf", 1.5, spec.workspace_scale)
     n, b, dev = prior.n, args.batch, args.device
+    layout = observation_layout(TaskConfig(), n)
     print(f"robot {args.robot} (N = {n}), batch {b}, device {dev}, torch threads {torch.get_num_threads()}")
     head = f"{'actor':<12}{'actor params':>14}{'critic ms':>11}{'actor ms':>10}"
     if args.compile:
@@ -55,12 +57,13 @@ def main() -> None:
     print(head)
     for kind in args.actors:
         torch.manual_seed(0)
-        agent = TD3(make_actor(kind, prior, NetConfig(), 1.5), TwinCritic(2 * n + 6, n), 1.5, TD3Config(), dev)
+        actor = make_actor(kind, prior, NetConfig(), 1.5, layout)
+        agent = TD3(actor, TwinCritic(layout.dim, n), 1.5, TD3Config(), dev)
         batch = (
-            torch.randn(b, 2 * n + 6, device=dev),
+            torch.randn(b, layout.dim, device=dev),
             torch.rand(b, n, device=dev) * 3 - 1.5,
             torch.rand(b, device=dev),
-            torch.randn(b, 2 * n + 6, device=dev),
+            torch.randn(b, layout.dim, device=dev),
             torch.zeros(b, device=dev),
         )
         critic_ms = timed(lambda ag=agent, bt=batch: ag.update_critic(bt), args.iters, args.repeats, dev)

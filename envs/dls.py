@@ -2,43 +2,52 @@
 
 q̇ = Jᵀ(JJᵀ + λ²I)⁻¹(ṗ_ref + K(p_ref − p_ee)), clipped to ±a_max, with J from Pinocchio.
 It is a policy like a learned actor (``act(obs) → action``), but it keeps the episode clock: the
-observation has no time, so ``reset(obs)`` records p_0 and each ``act`` advances t by one. It
-aims at p_ref(t+1), the point the reward will measure after this action.
+paper's observation has no time, so ``reset(obs)`` records p_0 and each ``act`` advances t by one.
+It aims at p_ref(t+1), the point the reward will measure after this action. It reads the
+observation by field name (``layout``), so it serves any task variant that has q, p_ee and goal.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from envs.config import TaskConfig
 from envs.kinematics import PinocchioArm
-from envs.tracking_env import reference_point
+from envs.task import TaskConfig, observation_layout, reference_point
+from structprior.layout import ObsLayout
 
 
 class DLSController:
     name = "dls"
 
-    def __init__(self, kin: PinocchioArm, a_max: float, cfg: TaskConfig | None = None, gain=8.0, damping=0.05):
+    def __init__(
+        self,
+        kin: PinocchioArm,
+        a_max: float,
+        cfg: TaskConfig | None = None,
+        gain: float = 8.0,
+        damping: float = 0.05,
+        layout: ObsLayout | None = None,
+    ):
         self.kin, self.a_max, self.cfg = kin, a_max, cfg or TaskConfig()
         self.gain, self.damping = gain, damping
         self.n = kin.n
+        self.layout = layout or observation_layout(self.cfg, self.n)
+        self.layout.require("q", "p_ee", "goal")
         self.t = 0
         self.p0 = np.zeros(3)
 
     @classmethod
     def for_env(cls, env, **kw) -> DLSController:
         env = env.unwrapped
-        return cls(env.kin, env.a_max, env.cfg, **kw)
+        return cls(env.kin, env.a_max, env.cfg, layout=env.layout, **kw)
 
     def reset(self, obs: np.ndarray) -> None:
         self.t = 0
-        self.p0 = np.asarray(obs[2 * self.n : 2 * self.n + 3], dtype=float)
+        self.p0 = np.asarray(self.layout.get(obs, "p_ee"), dtype=float)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        n, T, dt = self.n, self.cfg.reference_horizon, self.cfg.control_dt
-        q = np.asarray(obs[:n], dtype=float)
-        p = np.asarray(obs[2 * n : 2 * n + 3], dtype=float)
-        g = np.asarray(obs[2 * n + 3 : 2 * n + 6], dtype=float)
+        T, dt, get = self.cfg.reference_horizon, self.cfg.control_dt, self.layout.get
+        q, p, g = (np.asarray(get(obs, f), dtype=float) for f in ("q", "p_ee", "goal"))
         p_ref = reference_point(self.p0, g, self.t + 1, T)
         v_ref = (g - self.p0) / (T * dt) if self.t + 1 <= T else np.zeros(3)
         self.t += 1

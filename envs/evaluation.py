@@ -1,14 +1,16 @@
-"""Run any policy on a robot's fixed held-out targets and summarise SPEC §7 metrics (mean ± std).
+"""Run any policy on a robot's fixed held-out targets and summarise method §7 metrics (mean ± std).
 
-A policy is ``act(obs) → action`` (a callable or an object with ``act``), optionally with
-``reset(obs)`` called at each episode start. Held-out episode i uses ``reset(seed=HELD_OUT_SEED + i)``;
-training never draws these seeds (training resets are seeded from the run seed, SPEC §5 seeds < 10⁴).
+A policy is anything that satisfies :class:`Policy` — ``act(obs) → action`` — or a bare callable;
+``reset(obs)``, when present, is called at each episode start. Held-out episode i uses
+``reset(seed=HELD_OUT_SEED + i)``; training never draws these seeds (its first reset is seeded
+2³² + a hash of the run seed, and later resets continue that stream).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -19,13 +21,26 @@ HELD_OUT_SEED = 1_000_000
 STABILITY_LEVELS = (0.05, 0.10, 0.15, 0.20, 0.25)
 
 
+@runtime_checkable
+class Policy(Protocol):
+    """What evaluation, Rerun logging and the CLIs run: one observation (D,) in, one action (N,) out.
+
+    ``name`` labels tables. Stateful policies (e.g. the DLS controller's episode clock) may also
+    define ``reset(obs)``, called with each episode's first observation.
+    """
+
+    name: str
+
+    def act(self, obs: np.ndarray) -> np.ndarray: ...
+
+
 def _act_fn(policy) -> Callable[[np.ndarray], np.ndarray]:
     return policy.act if hasattr(policy, "act") else policy
 
 
 def run_episode(env: TrackingEnv, policy, seed: int, init_noise_std: float = 0.0) -> EpisodeRecorder:
     act = _act_fn(policy)
-    rec = EpisodeRecorder(env.n)
+    rec = EpisodeRecorder(env.layout, env.cfg.success_threshold)
     obs, info = env.reset(seed=seed, options={"init_noise_std": init_noise_std})
     if hasattr(policy, "reset"):
         policy.reset(obs)
@@ -66,7 +81,7 @@ def evaluate_policy(
 def stability_study(
     env: TrackingEnv, policy, episodes: int = 20, levels: Iterable[float] = STABILITY_LEVELS
 ) -> dict[float, dict[str, dict[str, float]]]:
-    """SPEC §7: the same held-out targets at each initial joint perturbation σ_q."""
+    """method §7: the same held-out targets at each initial joint perturbation σ_q."""
     return {float(s): evaluate_policy(env, policy, episodes, init_noise_std=s)[0] for s in levels}
 
 

@@ -1,16 +1,17 @@
-"""A batched kinematic twin of the SPEC §6 task: E copies at once in torch, on CPU or CUDA.
+"""A batched kinematic twin of the tracking task: E copies at once in torch, on CPU or CUDA.
 
 Each control step integrates q ← clip(q + a·Δt, limits) with Δt = 10/240 s (the PyBullet env's
 control period) and computes the end-effector with pytorch-kinematics' forward kinematics. The
-reference, reward, targets (reachable, inside the box, ≥ 10 cm from home), observation
-[q, q̇, p_ee, g] (q̇ = the realised velocity) and the 200-step truncation are the PyBullet env's.
+reference, reward, targets, observation (``env.layout``; q̇ = the realised velocity) and episode
+end are ``envs.task``'s — the same functions the PyBullet env calls.
 There are no dynamics: no gravity, inertia or motor force limits (hence a gap to PyBullet, which
 ``tests/test_kinematic_env.py`` measures and bounds).
 
-The API is Gymnasium's ``VectorEnv`` with next-step autoreset (an env whose episode ended is reset
-by the following ``step``, which returns its first observation with reward 0 and both flags
-false). Observations, rewards and flags are torch tensors on the env's device; actions may be
-tensors or arrays. The whole state is a dict of tensors (:meth:`state_dict`), so training can
+The API is Gymnasium's ``VectorEnv`` with next-step autoreset: an env whose episode ended is
+reset by the following ``step``, which returns its first observation with reward 0 and both flags
+false. It is registered: ``gym.make_vec("structprior/Tracking-v0", num_envs=E,
+vectorization_mode="vector_entry_point", robot=…)``. Observations, rewards and flags are torch
+tensors on the env's device; actions may be tensors or arrays. The whole state is a dict of tensors (:meth:`state_dict`), so training can
 checkpoint mid-episode and resume exactly.
 
 ``compile=True`` runs the per-step transition (integration, FK, reward) through ``torch.compile``
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -31,7 +33,8 @@ import torch
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 import robots
-from envs.config import TaskConfig
+from envs import task as T
+from envs.task import TaskConfig
 from structprior.chain import extract_chain
 
 
@@ -43,6 +46,8 @@ def build_pk_chain(spec: robots.RobotSpec, device, dtype=torch.float32) -> pk.Se
 
 class KinematicTrackingVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
+    checkpoint_anytime = True  # the whole state is tensors (state_dict): save mid-episode
+    torch_native = True  # actions, observations, rewards and flags are torch tensors on self.device
 
     def __init__(
         self,
@@ -52,10 +57,11 @@ class KinematicTrackingVectorEnv(VectorEnv):
         config: TaskConfig | None = None,
         dtype: torch.dtype = torch.float32,
         compile: bool = False,
+        **overrides,
     ):
-        self.spec_robot = robots.get(robot) if isinstance(robot, str) else robot
+        self.spec_robot = robots.resolve(robot) if isinstance(robot, str) else robot
         s = self.spec_robot
-        self.cfg = config or TaskConfig()
+        self.cfg = replace(config or TaskConfig(), **overrides)
         self.device, self.dtype = torch.device(device), dtype
         self.num_envs = int(num_envs)
         chain = extract_chain(s.urdf, ee=s.ee, base=s.base, q=s.home)
@@ -71,7 +77,8 @@ class KinematicTrackingVectorEnv(VectorEnv):
         self.home_ee = self.fk(self.home[None])[0]
         self.a_max = float(s.velocity_bound)
         self.single_action_space = gym.spaces.Box(-self.a_max, self.a_max, (self.n,), dtype=np.float32)
-        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (2 * self.n + 6,), dtype=np.float32)
+        self.layout = T.observation_layout(self.cfg, self.n)
+        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (self.layout.dim,), dtype=np.float32)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
         E = self.num_envs
@@ -91,19 +98,16 @@ class KinematicTrackingVectorEnv(VectorEnv):
         return self.pk.forward_kinematics_tensor(q)[self.ee_frame, :, :3, 3]
 
     def sample_targets(self, k: int) -> torch.Tensor:
-        """k reachable targets: FK of uniform in-limits configurations, kept inside the box."""
-        out, have = torch.zeros(k, 3, device=self.device, dtype=self.dtype), 0
-        for _ in range(self.cfg.max_target_tries // 256 + 1):
-            u = torch.rand(max(4 * (k - have), 256), self.n, generator=self.gen, device=self.device, dtype=self.dtype)
-            p = self.fk(self.lower + u * (self.upper - self.lower))
-            ok = (p >= self.box_low).all(-1) & (p <= self.box_high).all(-1)
-            ok &= (p - self.home_ee).norm(dim=-1) >= self.cfg.min_target_distance
-            p = p[ok][: k - have]
-            out[have : have + len(p)] = p
-            have += len(p)
-            if have == k:
-                return out
-        raise ValueError(f"target box of robot '{self.spec_robot.name}' is unreachable")
+        """k reachable targets (``envs.task.sample_targets`` with batched torch FK)."""
+
+        def draw(m):
+            u = torch.rand(m, self.n, generator=self.gen, device=self.device, dtype=self.dtype)
+            return self.lower + u * (self.upper - self.lower)
+
+        try:
+            return T.sample_targets(self.cfg, k, draw, self.fk, self.box_low, self.box_high, self.home_ee)
+        except ValueError as exc:
+            raise ValueError(f"robot '{self.spec_robot.name}': {exc}") from None
 
     # --- Gymnasium VectorEnv API --------------------------------------------------------------
     def _reset_idx(self, idx: torch.Tensor, sigma: float) -> None:
@@ -122,7 +126,7 @@ class KinematicTrackingVectorEnv(VectorEnv):
         self.needs_reset[idx] = False
 
     def obs(self) -> torch.Tensor:
-        return torch.cat([self.q, self.qd, self.p, self.goal], dim=-1).float()
+        return T.observe(self.cfg, T.Snapshot(self.q, self.qd, self.p, self.goal, self.p0, self.t))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
@@ -133,16 +137,7 @@ class KinematicTrackingVectorEnv(VectorEnv):
 
     def reference(self, t: torch.Tensor | None = None) -> torch.Tensor:
         t = self.t if t is None else t
-        frac = (t.to(self.dtype) / self.cfg.reference_horizon).clamp(max=1.0)[:, None]
-        return self.p0 + frac * (self.goal - self.p0)
-
-    def reward(self, p: torch.Tensor, p_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        c = self.cfg
-        d = (p - self.goal).norm(dim=-1)
-        r_goal = -torch.tanh(d) + torch.exp(-c.goal_exp_scale * d)
-        r_track = torch.exp(-c.track_exp_scale * (p - p_ref).norm(dim=-1))
-        success = d < c.success_threshold
-        return c.w_goal * r_goal + c.w_track * r_track + c.w_success * success.to(self.dtype), d
+        return T.reference_point(self.p0, self.goal, t.to(self.dtype)[:, None], self.cfg.reference_horizon)
 
     def _transition_eager(self, q: torch.Tensor, a: torch.Tensor, t: torch.Tensor):
         """One control step of every env, a pure function of tensors (what ``compile`` compiles)."""
@@ -151,8 +146,8 @@ class KinematicTrackingVectorEnv(VectorEnv):
         q_new = torch.maximum(torch.minimum(q + a * dt, self.upper), self.lower)
         p, t = self.fk(q_new), t + 1
         p_ref = self.reference(t)
-        reward, d = self.reward(p, p_ref)
-        return q_new, (q_new - q) / dt, p, t, p_ref, reward, d
+        reward, parts = T.reward(self.cfg, p, p_ref, self.goal)
+        return q_new, (q_new - q) / dt, p, t, p_ref, reward, parts["distance"]
 
     def step(self, actions):
         a = torch.as_tensor(actions, device=self.device, dtype=self.dtype)
@@ -162,9 +157,7 @@ class KinematicTrackingVectorEnv(VectorEnv):
             raise ValueError("actions hold NaN or inf")
         done_before = self.needs_reset.clone()
         self.q, self.qd, self.p, self.t, p_ref, reward, d = self._transition(self.q, a, self.t)
-        success = d < self.cfg.success_threshold
-        terminated = success & self.cfg.terminate_on_success
-        truncated = (self.t >= self.cfg.episode_steps) & ~terminated
+        success, terminated, truncated = T.episode_end(self.cfg, d, self.t)
         info = {"p_ref": p_ref, "distance": d, "is_success": success}
         # next-step autoreset: envs that ended on the previous step start over now
         idx = done_before.nonzero().flatten()

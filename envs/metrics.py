@@ -1,4 +1,4 @@
-"""SPEC §7 metrics as pure functions of recorded arrays, and the recorder that collects them.
+"""method §7 metrics as pure functions of recorded arrays, and the recorder that collects them.
 
 Arrays of one episode of T control steps: ``p_ee`` and ``p_ref`` are (T+1, 3) with row 0 the
 reset state (p_ref(0) = p_0), ``rewards`` (T,), ``actions`` (T, N), ``goal`` (3,).
@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from structprior.layout import ObsLayout
 
 SUCCESS_THRESHOLD = 0.05
 
@@ -29,7 +31,7 @@ def episode_metrics(
     actions: np.ndarray,
     threshold: float = SUCCESS_THRESHOLD,
 ) -> dict[str, float]:
-    """Per-episode metrics of SPEC §7. Steps are counted from 1 (the state after action 1).
+    """Per-episode metrics of method §7. Steps are counted from 1 (the state after action 1).
 
     ``time_to_success`` is NaN when the episode never comes within ``threshold`` of the goal.
     """
@@ -52,7 +54,7 @@ def episode_metrics(
 
 
 def stability_metrics(p_ee: np.ndarray, p_ref: np.ndarray, threshold: float = SUCCESS_THRESHOLD) -> dict[str, float]:
-    """SPEC §7 stability study metrics: e_k = p_ee(k) − p_ref(k), V = ||e_k||², k = 0..T.
+    """method §7 stability study metrics: e_k = p_ee(k) − p_ref(k), V = ||e_k||², k = 0..T.
 
     negative-dV ratio: share of k in 0..T−1 with V(k+1) < V(k). Recovery step: the first k after
     which ||e_j|| < threshold for all j ≥ k (T when the final error is not below it).
@@ -76,10 +78,16 @@ def stability_metrics(p_ee: np.ndarray, p_ref: np.ndarray, threshold: float = SU
 
 
 class EpisodeRecorder:
-    """Collects what the metrics need, one ``reset`` and T ``step`` calls per episode."""
+    """Collects what the metrics need, one ``reset`` and T ``step`` calls per episode.
 
-    def __init__(self, n_joints: int):
-        self.n = n_joints
+    Observations are read by field name through the env's ``layout`` (fields q, p_ee, goal).
+    """
+
+    def __init__(self, layout: ObsLayout, threshold: float = SUCCESS_THRESHOLD):
+        layout.require("q", "p_ee", "goal")
+        self.layout, self.threshold = layout, threshold
+        q = layout.slice("q")
+        self.n = q.stop - q.start
         self.p_ee: list[np.ndarray] = []
         self.p_ref: list[np.ndarray] = []
         self.q: list[np.ndarray] = []
@@ -89,16 +97,14 @@ class EpisodeRecorder:
         self.goal = np.zeros(3)
 
     def reset(self, obs: np.ndarray, info: dict) -> None:
-        n = self.n
-        self.__init__(n)
-        self.goal = np.asarray(obs[2 * n + 3 : 2 * n + 6], dtype=float)
+        self.__init__(self.layout, self.threshold)
+        self.goal = np.asarray(self.layout.get(obs, "goal"), dtype=float)
         self._add(obs, info)
 
     def _add(self, obs: np.ndarray, info: dict) -> None:
-        n = self.n
         self.obs.append(np.asarray(obs, dtype=np.float32))
-        self.q.append(np.asarray(obs[:n], dtype=float))
-        self.p_ee.append(np.asarray(obs[2 * n : 2 * n + 3], dtype=float))
+        self.q.append(np.asarray(self.layout.get(obs, "q"), dtype=float))
+        self.p_ee.append(np.asarray(self.layout.get(obs, "p_ee"), dtype=float))
         self.p_ref.append(np.asarray(info["p_ref"], dtype=float))
 
     def step(self, action: np.ndarray, obs: np.ndarray, reward: float, info: dict) -> None:
@@ -119,6 +125,6 @@ class EpisodeRecorder:
 
     def metrics(self) -> dict[str, float]:
         a = self.arrays()
-        out = episode_metrics(a["p_ee"], a["p_ref"], a["goal"], a["rewards"], a["actions"])
-        out.update(stability_metrics(a["p_ee"], a["p_ref"]))
+        out = episode_metrics(a["p_ee"], a["p_ref"], a["goal"], a["rewards"], a["actions"], self.threshold)
+        out.update(stability_metrics(a["p_ee"], a["p_ref"], self.threshold))
         return out

@@ -1,17 +1,24 @@
-"""The trajectory-tracking task of SPEC §6 as a Gymnasium environment over real PyBullet physics.
+"""The tracking task (``envs.task``) as a Gymnasium environment over real PyBullet physics.
 
-Observation (float32, 2N+6): s = [q, q̇, p_ee, g]. Action: N joint-velocity targets, clipped to
-±a_max and applied with VELOCITY_CONTROL under the URDF effort limit. One control step = 10
-physics steps of 1/240 s. Every episode lasts 200 control steps and ends *truncated* (unless
-``terminate_on_success``). Reward (SPEC §6): r = 0.3 r_goal + 0.4 r_track + 0.3 r_success.
-Targets are reachable by construction (FK of a random in-limits configuration, kept when
-inside the robot's target box and at least ``min_target_distance`` = 10 cm from the home
-end-effector position, so no episode is won at step 1), drawn from ``self.np_random``, so ``reset(seed=…)`` fixes them.
+Observation: the task variant's :class:`~structprior.layout.ObsLayout` (``env.layout``; the
+``paper`` variant's, float32, 2N+6):
+
+| index      | field  | unit  | meaning                                   |
+|------------|--------|-------|-------------------------------------------|
+| 0…N−1      | `q`    | rad   | joint angles, chain order                 |
+| N…2N−1     | `qd`   | rad/s | measured joint velocities                 |
+| 2N…2N+2    | `p_ee` | m     | end-effector position, base frame         |
+| 2N+3…2N+5  | `goal` | m     | target position g, base frame             |
+
+Action: N joint-velocity targets, clipped to ±a_max and applied with VELOCITY_CONTROL under the
+URDF effort limit. One control step = 10 physics steps of 1/240 s. Every episode lasts 200 control
+steps and ends *truncated* (unless ``terminate_on_success``). Reward, reference and targets are
+``envs.task``'s (method §6); targets are drawn from ``self.np_random``, so ``reset(seed=…)`` fixes them.
+``robot`` is a registered name, a URDF path (its spec derived by ``robots.resolve``) or a RobotSpec.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import gymnasium as gym
@@ -20,26 +27,10 @@ import pybullet
 from pybullet_utils import bullet_client
 
 import robots
-from envs.config import TaskConfig
+from envs import task as T
 from envs.kinematics import PinocchioArm
+from envs.task import TaskConfig
 from structprior.chain import Chain, extract_chain
-
-TARGET_BATCH = 256
-
-
-def reward_terms(p_ee: np.ndarray, p_ref: np.ndarray, goal: np.ndarray, cfg: TaskConfig) -> tuple[float, dict]:
-    """SPEC §6 reward and its parts, for one state."""
-    d = float(np.linalg.norm(p_ee - goal))
-    r_goal = -math.tanh(d) + math.exp(-cfg.goal_exp_scale * d)
-    r_track = math.exp(-cfg.track_exp_scale * float(np.linalg.norm(p_ee - p_ref)))
-    r_success = float(d < cfg.success_threshold)
-    r = cfg.w_goal * r_goal + cfg.w_track * r_track + cfg.w_success * r_success
-    return r, {"r_goal": r_goal, "r_track": r_track, "r_success": r_success, "distance": d}
-
-
-def reference_point(p0: np.ndarray, goal: np.ndarray, t: int, horizon: int) -> np.ndarray:
-    """p_ref(t) = p_0 + min(t/T, 1)(g − p_0) (SPEC §6)."""
-    return p0 + min(t / horizon, 1.0) * (goal - p0)
 
 
 class TrackingEnv(gym.Env):
@@ -54,7 +45,7 @@ class TrackingEnv(gym.Env):
         render_mode: str | None = None,
         **overrides,
     ):
-        self.spec_robot = robots.get(robot) if isinstance(robot, str) else robot
+        self.spec_robot = robots.resolve(robot) if isinstance(robot, str) else robot
         self.cfg = replace(config or TaskConfig(), **overrides)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
@@ -70,7 +61,8 @@ class TrackingEnv(gym.Env):
         self.home_ee = self.kin.fk(self.home)
         self._check_reachable()
         self.action_space = gym.spaces.Box(-self.a_max, self.a_max, (self.n,), dtype=np.float32)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (2 * self.n + 6,), dtype=np.float32)
+        self.layout = T.observation_layout(self.cfg, self.n)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (self.layout.dim,), dtype=np.float32)
         self._client: bullet_client.BulletClient | None = None
         self._connect()
         self.t = 0
@@ -103,31 +95,23 @@ class TrackingEnv(gym.Env):
         return q, qd, p
 
     def _obs(self, q, qd, p) -> np.ndarray:
-        return np.concatenate([q, qd, p, self.goal]).astype(np.float32)
+        return T.observe(self.cfg, T.Snapshot(q, qd, p, self.goal, self.p0, self.t))
 
     # --- targets ---------------------------------------------------------------------------
-    def _in_box(self, p: np.ndarray) -> bool:
-        far_enough = np.linalg.norm(p - self.home_ee) >= self.cfg.min_target_distance
-        return bool(far_enough and np.all(p >= self.box_low) and np.all(p <= self.box_high))
-
     def _sample_target(self, rng: np.random.Generator) -> np.ndarray:
-        for _ in range(math.ceil(self.cfg.max_target_tries / TARGET_BATCH)):
-            for q in rng.uniform(self.lower, self.upper, size=(TARGET_BATCH, self.n)):
-                p = self.kin.fk(q)
-                if self._in_box(p):
-                    return p
-        raise RuntimeError(
-            f"no reachable target in {self.spec_robot.name}'s target box after {self.cfg.max_target_tries} tries"
-        )
+        def draw(m):
+            return rng.uniform(self.lower, self.upper, size=(m, self.n))
+
+        def fk(qs):
+            return np.array([self.kin.fk(q) for q in qs])
+
+        return T.sample_targets(self.cfg, 1, draw, fk, self.box_low, self.box_high, self.home_ee)[0]
 
     def _check_reachable(self) -> None:
         try:
             self._sample_target(np.random.default_rng(0))
-        except RuntimeError:
-            raise ValueError(
-                f"target box {tuple(self.box_low)}–{tuple(self.box_high)} of robot '{self.spec_robot.name}' "
-                f"is unreachable (no in-limits configuration lands inside it); choose a box in the workspace"
-            ) from None
+        except ValueError as exc:
+            raise ValueError(f"robot '{self.spec_robot.name}': {exc}") from None
 
     # --- Gymnasium API ---------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -148,7 +132,7 @@ class TrackingEnv(gym.Env):
         )
         self.t = 0
         q, qd, p = self._read()
-        self.p0 = p
+        self.p0 = p.copy()
         info = {"p_ref": p.copy(), "distance": float(np.linalg.norm(p - self.goal)), "is_success": False}
         return self._obs(q, qd, p), info
 
@@ -167,13 +151,11 @@ class TrackingEnv(gym.Env):
             c.stepSimulation()
         self.t += 1
         q, qd, p = self._read()
-        p_ref = reference_point(self.p0, self.goal, self.t, self.cfg.reference_horizon)
-        reward, parts = reward_terms(p, p_ref, self.goal, self.cfg)
-        success = parts["r_success"] > 0
-        terminated = bool(self.cfg.terminate_on_success and success)
-        truncated = self.t >= self.cfg.episode_steps and not terminated
-        info = {"p_ref": p_ref, "distance": parts["distance"], "is_success": success, "t": self.t}
-        return self._obs(q, qd, p), float(reward), terminated, truncated, info
+        p_ref = T.reference_point(self.p0, self.goal, self.t, self.cfg.reference_horizon)
+        reward, parts = T.reward(self.cfg, p, p_ref, self.goal)
+        success, terminated, truncated = T.episode_end(self.cfg, parts["distance"], self.t)
+        info = {"p_ref": p_ref, "distance": float(parts["distance"]), "is_success": bool(success), "t": self.t}
+        return self._obs(q, qd, p), float(reward), bool(terminated), bool(truncated), info
 
     def render(self):
         if self.render_mode != "rgb_array":

@@ -9,16 +9,21 @@ Panda and UR5 come from the installed ``example-robot-data`` package, whose mesh
 from __future__ import annotations
 
 import importlib.metadata
-from dataclasses import dataclass
+import math
+import numbers
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
 from functools import cache
 from pathlib import Path
+
+from structprior.errors import StructPriorError
 
 HERE = Path(__file__).resolve().parent
 
 
 @dataclass(frozen=True)
 class RobotSpec:
-    """What the task and the prior need to know about a registered arm (SPEC §1, §6)."""
+    """What the task and the prior need to know about a registered arm (method §1, §6)."""
 
     name: str
     urdf: Path
@@ -30,6 +35,102 @@ class RobotSpec:
     target_high: tuple[float, float, float]
     workspace_scale: float | None = None  # node-feature ρ scale; None → chain reach
     package_dirs: tuple[Path, ...] = ()  # roots that package:// URIs resolve against
+
+    def to_dict(self) -> dict:
+        """JSON-able copy (Paths → str, tuples → lists), so a run's config.json records the exact spec."""
+        return {f.name: _jsonable(getattr(self, f.name)) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> RobotSpec:
+        """Rebuild a spec written by :meth:`to_dict` without re-deriving it; bad input → one-line StructPriorError.
+
+        Types and lengths are checked here; whether ``home`` fits the URDF's chain is
+        :func:`robots.auto.check_spec`'s job (it needs the URDF file).
+        """
+        if not isinstance(d, Mapping):
+            raise StructPriorError(f"a robot spec must be a JSON object, got {type(d).__name__}")
+        known = [f.name for f in fields(cls)]
+        unknown = sorted(set(d) - set(known))
+        if unknown:
+            raise StructPriorError(f"unknown robot spec field(s) {', '.join(unknown)}; known: {', '.join(known)}")
+        required = [k for k in known if k not in _OPTIONAL]
+        missing = [k for k in required if k not in d]
+        if missing:
+            raise StructPriorError(f"robot spec lacks field(s) {', '.join(missing)}; re-save it with to_dict()")
+        kw = {k: coerce_field(k, v) for k, v in d.items()}
+        check_box_order(kw["target_low"], kw["target_high"])
+        return cls(**kw)
+
+
+_OPTIONAL = ("workspace_scale", "package_dirs")
+
+
+def _jsonable(value):
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, tuple | list):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _numbers(field: str, value, length: int | None) -> tuple[float, ...]:
+    ok = isinstance(value, Sequence) and not isinstance(value, str) and all(_is_number(v) for v in value)
+    if not ok or (length is not None and len(value) != length) or len(value) == 0:
+        want = f"{length} finite numbers" if length else "a non-empty list of finite numbers"
+        raise StructPriorError(f"robot spec field '{field}' must be {want}, got {value!r}")
+    return tuple(float(v) for v in value)
+
+
+def _positive(field: str, value) -> float:
+    if not _is_number(value) or value <= 0:
+        raise StructPriorError(f"robot spec field '{field}' must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def _text(field: str, value) -> str:
+    if not isinstance(value, str) or not value:
+        raise StructPriorError(f"robot spec field '{field}' must be a non-empty string, got {value!r}")
+    return value
+
+
+def _paths(field: str, value) -> tuple[Path, ...]:
+    if isinstance(value, str | Path) or not isinstance(value, Sequence):
+        raise StructPriorError(f"robot spec field '{field}' must be a list of directory paths, got {value!r}")
+    return tuple(v if isinstance(v, Path) else Path(_text(field, v)) for v in value)
+
+
+def coerce_field(field: str, value):
+    """One field's value normalised to RobotSpec's types (lists → tuples, str → Path), or a one-line error.
+
+    Shared by :meth:`RobotSpec.from_dict` and the overrides of :mod:`robots.auto`, so both accept the same input.
+    """
+    if field in ("name", "base", "ee"):
+        return _text(field, value)
+    if field == "urdf":
+        return value if isinstance(value, Path) else Path(_text(field, value))
+    if field == "home":
+        return _numbers(field, value, None)
+    if field in ("target_low", "target_high"):
+        return _numbers(field, value, 3)
+    if field == "velocity_bound":
+        return _positive(field, value)
+    if field == "workspace_scale":
+        return None if value is None else _positive(field, value)
+    if field == "package_dirs":
+        return _paths(field, value)
+    raise StructPriorError(f"unknown robot spec field '{field}'; known: {', '.join(f.name for f in fields(RobotSpec))}")
+
+
+def check_box_order(low: Sequence[float], high: Sequence[float]) -> None:
+    """The target box must have positive extent on every axis."""
+    if any(lo >= hi for lo, hi in zip(low, high)):
+        raise StructPriorError(
+            f"target box is empty: target_low {tuple(low)} must be below target_high {tuple(high)} on every axis"
+        )
 
 
 class UnknownRobotError(KeyError):
@@ -64,7 +165,7 @@ def _iiwa() -> RobotSpec:
         velocity_bound=1.5,
         target_low=(0.4, -0.25, 0.2),
         target_high=(0.8, 0.25, 0.6),
-        workspace_scale=1.2,  # the paper's constant (SPEC §3)
+        workspace_scale=1.2,  # the paper's constant (method §3)
         package_dirs=(HERE,),
     )
 
@@ -111,3 +212,20 @@ def get(name: str) -> RobotSpec:
     except KeyError:
         raise UnknownRobotError(f"unknown robot '{name}'; known robots: {', '.join(names())}") from None
     return factory()
+
+
+from robots.auto import check_spec, derive_spec, resolve  # noqa: E402  (auto needs RobotSpec defined first)
+
+__all__ = [
+    "HERE",
+    "RobotSpec",
+    "UnknownRobotError",
+    "check_box_order",
+    "check_spec",
+    "coerce_field",
+    "derive_spec",
+    "example_robot_data_share",
+    "get",
+    "names",
+    "resolve",
+]

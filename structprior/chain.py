@@ -1,4 +1,4 @@
-"""URDF → serial kinematic chain (SPEC §1).
+"""URDF → serial kinematic chain (method §1).
 
 :class:`Joint` and :class:`Chain` are immutable descriptions. :func:`extract_chain` walks the
 URDF tree from the base link to the end-effector link, keeps the actuated joints (revolute,
@@ -39,7 +39,7 @@ class Joint:
 
     @property
     def range_deg(self) -> float:
-        """Half range r_i in degrees (SPEC §1).
+        """Half range r_i in degrees (method §1).
 
         Revolute: (upper − lower)/2 in degrees. Continuous: 180. Prismatic: our rule is to read
         the half stroke in metres as radians (1 m of travel counts like 1 rad of sweep at 1 m
@@ -123,7 +123,7 @@ def _is_node(joint) -> bool:
 
 
 def _choose_ee(by_child: dict, links: set[str], base: str) -> str:
-    """The single leaf below ``base`` whose path holds the most actuated joints (SPEC §1)."""
+    """The single leaf below ``base`` whose path holds the most actuated joints (method §1)."""
     parents = {j.parent for j in by_child.values()}
     best: dict[str, int] = {}
     for leaf in sorted(links - parents):
@@ -174,7 +174,7 @@ def extract_chain(
     base: str | None = None,
     q: Sequence[float] | None = None,
 ) -> Chain:
-    """Extract the serial chain base → ee from a URDF file (SPEC §1).
+    """Extract the serial chain base → ee from a URDF file (method §1).
 
     ``q`` (N values, chain order) is the configuration at which joint origins are measured;
     default zeros. Every kind of bad input raises :class:`StructPriorError`.

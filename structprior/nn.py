@@ -1,8 +1,10 @@
 """Reusable torch modules that turn a :class:`StructuralPrior` into network inputs and biases.
 
-- :class:`NodeFeatureEncoder`: flat state → N joint-level features (SPEC §3), with a learnable
-  1-d joint identity concatenated.
-- :class:`StructuralAttentionBias`: B_h = α_h P + tanh(Δ_h) for H heads (SPEC §4), an additive
+- :class:`NodeFeatureEncoder`: flat state → N joint-level features (method §3), with a learnable
+  1-d joint identity concatenated. It reads the state by field name through an
+  :class:`~structprior.layout.ObsLayout` (fields q, qd, p_ee, goal), so it serves any
+  environment that declares those fields, in any order.
+- :class:`StructuralAttentionBias`: B_h = α_h P + tanh(Δ_h) for H heads (method §4), an additive
   float mask for any attention, e.g. ``F.scaled_dot_product_attention(q, k, v, attn_mask=bias())``.
 """
 
@@ -11,6 +13,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
 
 EPS = 1e-6
@@ -21,7 +24,7 @@ def _buffer(x) -> torch.Tensor:
 
 
 class NodeFeatureEncoder(nn.Module):
-    """s = [q, q̇, p_ee, g] (B, 2N+6) → x (B, N, 7) per SPEC §3.
+    """s (B, D) with fields q, qd, p_ee, goal → x (B, N, 7) per method §3.
 
     x̃_i = [q_i, q̇_i / v_max, (Σ_{k≤i} q_k) / (N·3), ρ / ρ_max, ĝ_x, ĝ_y] with v = g − p_ee,
     ρ = ||v||, ĝ = v / max(ρ, ε); then the learnable identity e_i ∈ R is appended.
@@ -29,8 +32,13 @@ class NodeFeatureEncoder(nn.Module):
 
     raw_dim = 6
 
-    def __init__(self, prior: StructuralPrior, identity_dim: int = 1):
+    def __init__(self, prior: StructuralPrior, layout: ObsLayout, identity_dim: int = 1):
         super().__init__()
+        layout.require("q", "qd", "p_ee", "goal")
+        q = layout.slice("q")
+        if q.stop - q.start != prior.n:
+            raise ValueError(f"observation has {q.stop - q.start} joint angles, the prior {prior.n} joints")
+        self.layout = layout
         self.n = prior.n
         self.velocity_bound = float(prior.velocity_bound)
         self.workspace_scale = float(prior.workspace_scale)
@@ -39,9 +47,9 @@ class NodeFeatureEncoder(nn.Module):
         self.out_dim = self.raw_dim + identity_dim
 
     def raw(self, s: torch.Tensor) -> torch.Tensor:
-        n = self.n
-        q, qd = s[:, :n], s[:, n : 2 * n]
-        v = s[:, 2 * n + 3 : 2 * n + 6] - s[:, 2 * n : 2 * n + 3]
+        n, get = self.n, self.layout.get
+        q, qd = get(s, "q"), get(s, "qd")
+        v = get(s, "goal") - get(s, "p_ee")
         rho = v.norm(dim=-1, keepdim=True)
         g_hat = v / rho.clamp_min(EPS)
         per_state = torch.cat([rho / self.workspace_scale, g_hat[:, :2]], dim=-1)  # (B, 3)
@@ -54,7 +62,7 @@ class NodeFeatureEncoder(nn.Module):
 
 
 class StructuralAttentionBias(nn.Module):
-    """B_h = α_h P + tanh(Δ_h), h = 1..H; α_h init 1, Δ_h init 0 (SPEC §4). Returns (H, N, N)."""
+    """B_h = α_h P + tanh(Δ_h), h = 1..H; α_h init 1, Δ_h init 0 (method §4). Returns (H, N, N)."""
 
     def __init__(self, prior: StructuralPrior, heads: int):
         super().__init__()

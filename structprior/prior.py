@@ -1,4 +1,4 @@
-"""The structural prior of SPEC §2 and the node-feature constants of SPEC §3.
+"""The structural prior of method §2 and the node-feature constants of method §3.
 
 :class:`StructuralPrior` is plain data: matrices, the per-joint quantities they came from and
 their provenance. It is saved as versioned JSON and can be reused without this project's actors
@@ -20,9 +20,9 @@ from structprior.files import atomic_write_text
 
 SCHEMA_VERSION = 1
 SYMMETRY_VALUE = 0.1
-#: two range categories need a gap of at least this many degrees between them (SPEC §2, S)
+#: two range categories need a gap of at least this many degrees between them (method §2, S)
 CATEGORY_GAP_DEG = 10.0
-#: the paper's iiwa constants (Section 3 of the paper, SPEC §1/§3)
+#: the paper's iiwa constants (Section 3 of the paper, method §1/§3)
 PAPER_LINK_LENGTHS_M = (0.1329, 0.0878, 0.1514, 0.0906, 0.1223, 0.1411, 0.0804)
 PAPER_RANGES_DEG = (170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0)
 PAPER_VELOCITY_BOUND = 1.5
@@ -32,13 +32,13 @@ PRESETS = ("urdf", "paper")
 
 
 def adjacency(n: int) -> np.ndarray:
-    """A: chain graph with self-loops, row-normalised (SPEC §2)."""
+    """A: chain graph with self-loops, row-normalised (method §2)."""
     a = np.eye(n) + np.eye(n, k=1) + np.eye(n, k=-1)
     return a / a.sum(axis=1, keepdims=True)
 
 
 def path_distance(l: np.ndarray) -> np.ndarray:
-    """D_ij = Σ_{k=min(i,j)}^{max(i,j)−1} l_k / max_{u,v}(same) (SPEC §2); l has N entries."""
+    """D_ij = Σ_{k=min(i,j)}^{max(i,j)−1} l_k / max_{u,v}(same) (method §2); l has N entries."""
     n = len(l)
     cum = np.concatenate([[0.0], np.cumsum(l[: n - 1])])  # cum[i] = Σ_{k<i} l_k (0-based)
     raw = np.abs(cum[:, None] - cum[None, :])
@@ -52,7 +52,7 @@ def path_distance(l: np.ndarray) -> np.ndarray:
 
 
 def range_coupling(r: np.ndarray) -> np.ndarray:
-    """C_ij = r_i r_j / r_max² for i ≠ j, C_ii = 0 (SPEC §2)."""
+    """C_ij = r_i r_j / r_max² for i ≠ j, C_ii = 0 (method §2)."""
     c = np.outer(r, r) / np.max(r) ** 2
     np.fill_diagonal(c, 0.0)
     return c
@@ -76,7 +76,7 @@ def range_categories(r: np.ndarray) -> np.ndarray | None:
 
 
 def symmetry(r: np.ndarray) -> np.ndarray:
-    """S_ij = 0.1 when i ≠ j share a range category, else 0 (SPEC §2)."""
+    """S_ij = 0.1 when i ≠ j share a range category, else 0 (method §2)."""
     cat = range_categories(r)
     n = len(r)
     if cat is None:
@@ -87,7 +87,7 @@ def symmetry(r: np.ndarray) -> np.ndarray:
 
 
 def node_weights(r: np.ndarray) -> np.ndarray:
-    """w_i = 0.6 + 0.6 (r_i − r_min)/(r_max − r_min), or 1 when all ranges are equal (SPEC §2)."""
+    """w_i = 0.6 + 0.6 (r_i − r_min)/(r_max − r_min), or 1 when all ranges are equal (method §2)."""
     span = r.max() - r.min()
     if span <= 1e-9:
         return np.ones_like(r)
@@ -99,7 +99,7 @@ _ARRAYS = ("lower", "upper", "l", "r", "origins", "A", "D", "C", "S", "P", "w")
 
 @dataclass(frozen=True, eq=False)
 class StructuralPrior:
-    """Everything SPEC §2–§3 derives from a chain. Matrices are N×N float64, read-only."""
+    """Everything method §2–§3 derives from a chain. Matrices are N×N float64, read-only."""
 
     joint_names: tuple[str, ...]
     joint_types: tuple[str, ...]
@@ -213,7 +213,7 @@ def build_prior(
     velocity_bound: float | None = None,
     workspace_scale: float | None = None,
 ) -> StructuralPrior:
-    """Build the SPEC §2 prior of ``chain``.
+    """Build the method §2 prior of ``chain``.
 
     ``preset='urdf'`` takes l and r from the chain; ``preset='paper'`` (7-joint chains only)
     takes the paper's printed l and r verbatim and the paper's feature constants 1.5 rad/s and

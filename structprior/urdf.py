@@ -44,7 +44,7 @@ def read_urdf_bytes(path: str | Path) -> bytes:
 
 
 def check_urdf_xml(data: bytes, source: str = "URDF") -> etree._Element:
-    """Parse ``data`` safely and return the ``<robot>`` root element (SPEC §1 input check)."""
+    """Parse ``data`` safely and return the ``<robot>`` root element (method §1 input check)."""
     head = data.lower()
     if b"<!doctype" in head or b"<!entity" in head:
         raise StructPriorError(_DTD_REFUSED.format(source=source))

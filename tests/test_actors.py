@@ -1,4 +1,4 @@
-"""SPEC §4 actors: shapes, bounds, gradients into the structural bias, the fused attention formula."""
+"""Method §4 actors: shapes, bounds, gradients into the structural bias, the fused attention formula."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import torch
 import robots
 from agents import ACTORS, NetConfig, make_actor
 from agents.actors import EncoderLayer
+from envs.task import TaskConfig, observation_layout
 from structprior import build_prior, extract_chain
 from structprior.nn import NodeFeatureEncoder, StructuralAttentionBias
 
@@ -22,21 +23,22 @@ def prior_of(name):
 
 
 PRIORS = {6: prior_of("ur5"), 7: prior_of("iiwa")}
+LAYOUTS = {n: observation_layout(TaskConfig(), n) for n in PRIORS}
 
 
 @pytest.mark.parametrize("kind", list(ACTORS))
 @pytest.mark.parametrize("n", [6, 7])
 def test_shapes_and_bounds(kind, n):
     torch.manual_seed(0)
-    actor = make_actor(kind, PRIORS[n], NetConfig(), a_max=1.5)
-    s = torch.randn(33, 2 * n + 6) * 50  # far outside the usual range: tanh must still bound it
+    actor = make_actor(kind, PRIORS[n], NetConfig(), 1.5, LAYOUTS[n])
+    s = torch.randn(33, LAYOUTS[n].dim) * 50  # far outside the usual range: tanh must still bound it
     a = actor(s)
     assert a.shape == (33, n) and torch.all(a.abs() <= 1.5) and torch.isfinite(a).all()
 
 
 def test_gradients_reach_alpha_and_delta():
     torch.manual_seed(0)
-    actor = make_actor("gt", PRIORS[7], NetConfig(), 1.5)
+    actor = make_actor("gt", PRIORS[7], NetConfig(), 1.5, LAYOUTS[7])
     actor(torch.randn(16, 20)).pow(2).sum().backward()
     for bias in actor.biases:
         assert bias.alpha.grad is not None and bias.alpha.grad.abs().sum() > 0
@@ -64,7 +66,7 @@ def test_fused_attention_equals_explicit_formula():
 
 def test_gt_with_zero_bias_equals_unbiased_attention():
     torch.manual_seed(0)
-    actor = make_actor("gt", PRIORS[7], NetConfig(), 1.5)
+    actor = make_actor("gt", PRIORS[7], NetConfig(), 1.5, LAYOUTS[7])
     with torch.no_grad():
         for b in actor.biases:
             b.alpha.zero_()
@@ -78,7 +80,7 @@ def test_gt_with_zero_bias_equals_unbiased_attention():
 
 def test_node_features_by_hand():
     prior = PRIORS[7]
-    enc = NodeFeatureEncoder(prior)
+    enc = NodeFeatureEncoder(prior, observation_layout(TaskConfig(), prior.n))
     q = torch.tensor([0.1, 0.2, 0.3, -0.4, 0.0, 0.5, 0.6])
     qd = torch.full((7,), 0.75)
     p, g = torch.tensor([0.5, 0.0, 0.5]), torch.tensor([0.5, 0.3, 0.9])

@@ -1,4 +1,4 @@
-"""SPEC §1 chain extraction: against Pinocchio (an independent implementation) and on synthetic arms."""
+"""method §1 chain extraction: against Pinocchio (an independent implementation) and on synthetic arms."""
 
 from __future__ import annotations
 

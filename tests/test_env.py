@@ -1,4 +1,4 @@
-"""SPEC §6 task in PyBullet: Gymnasium API, FK agreement with Pinocchio, reward, reproducibility."""
+"""method §6 task in PyBullet: Gymnasium API, FK agreement with Pinocchio, reward, reproducibility."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from gymnasium.utils.env_checker import check_env
 import envs
 import robots
 from envs import TaskConfig, TrackingEnv
-from envs.tracking_env import reward_terms
+from envs.task import reward
 
 ROBOTS = robots.names()
 
@@ -58,8 +58,8 @@ def test_observed_ee_equals_pinocchio_fk(env):
         obs, _ = env.reset(seed=i, options={"init_noise_std": 0.4})
         for _ in range(5):  # 10 × 5 = 50 states
             obs, *_ = env.step(rng.uniform(-env.a_max, env.a_max, env.n))
-            p_pin = _independent_fk(env.spec_robot, env.chain.names, obs[: env.n].astype(float))
-            errs.append(np.abs(p_pin - obs[2 * env.n : 2 * env.n + 3]).max())
+            p_pin = _independent_fk(env.spec_robot, env.chain.names, env.layout.get(obs, "q").astype(float))
+            errs.append(np.abs(p_pin - env.layout.get(obs, "p_ee")).max())
     assert max(errs) < 1e-6
 
 
@@ -95,20 +95,20 @@ def test_reward_of_constructed_state():
     p, g, pr = np.array([0.5, 0.0, 0.5]), np.array([0.5, 0.0, 0.53]), np.array([0.5, 0.01, 0.5])
     d = 0.03
     hand = 0.3 * (-math.tanh(d) + math.exp(-10 * d)) + 0.4 * math.exp(-5 * 0.01) + 0.3 * 1.0
-    assert reward_terms(p, pr, g, cfg)[0] == pytest.approx(hand, abs=1e-12)
+    assert reward(cfg, p, pr, g)[0] == pytest.approx(hand, abs=1e-12)
     far = np.array([0.9, 0.0, 0.5])
     hand_far = 0.3 * (-math.tanh(0.4) + math.exp(-4.0)) + 0.4 * math.exp(-5 * math.hypot(0.4, 0.01))
-    assert reward_terms(far, pr, np.array([0.5, 0.0, 0.5]), cfg)[0] == pytest.approx(hand_far, abs=1e-12)
+    assert reward(cfg, far, pr, np.array([0.5, 0.0, 0.5]))[0] == pytest.approx(hand_far, abs=1e-12)
 
 
 def test_env_reward_follows_formula_along_an_episode():
     e = TrackingEnv("iiwa")
     goal = np.array([0.6, 0.1, 0.4])
     obs, _ = e.reset(seed=0, options={"goal": goal})
-    p0 = obs[14:17].astype(float)
+    p0 = e.layout.get(obs, "p_ee").astype(float)
     for t in range(1, 4):
         obs, r, *_, info = e.step(np.full(7, 0.3))
-        p = obs[14:17].astype(float)
+        p = e.layout.get(obs, "p_ee").astype(float)
         p_ref = p0 + (t / 200) * (goal - p0)
         d = np.linalg.norm(p - goal)
         hand = 0.3 * (-math.tanh(d) + math.exp(-10 * d)) + 0.4 * math.exp(-5 * np.linalg.norm(p - p_ref))
@@ -119,7 +119,7 @@ def test_env_reward_follows_formula_along_an_episode():
 def test_terminate_on_success_opt_in():
     e = TrackingEnv("iiwa", terminate_on_success=True)
     obs, _ = e.reset(seed=0)
-    goal = obs[14:17].astype(float)  # the start is the goal: d < 5 cm at once
+    goal = e.layout.get(obs, "p_ee").astype(float)  # the start is the goal: d < 5 cm at once
     e.reset(seed=0, options={"goal": goal})
     _, _, term, trunc, info = e.step(np.zeros(7))
     assert term and not trunc and info["is_success"]
@@ -139,7 +139,7 @@ def test_bad_actions_are_value_errors():
 
 
 def test_bad_robot_and_target_boxes():
-    with pytest.raises(KeyError, match="iiwa, panda, ur5"):
+    with pytest.raises(ValueError, match="iiwa, panda, ur5"):
         TrackingEnv("kuka")
     spec = robots.get("iiwa")
     from dataclasses import replace

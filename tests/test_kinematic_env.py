@@ -10,7 +10,7 @@ import robots
 from envs import TaskConfig, TrackingEnv
 from envs.kinematic_env import KinematicTrackingVectorEnv
 from envs.kinematics import PinocchioArm
-from envs.tracking_env import reference_point, reward_terms
+from envs.task import reference_point, reward
 from structprior import extract_chain
 
 
@@ -34,14 +34,15 @@ def test_trajectory_gap_to_pybullet_is_small(robot):
     obs, _ = pb.reset(seed=0)
     kin.reset(seed=0)
     n = pb.n
-    kin.q[:] = torch.tensor(obs[:n], dtype=torch.float64)
-    kin.goal[:] = torch.tensor(obs[2 * n + 3 :], dtype=torch.float64)
+    get = pb.layout.get
+    kin.q[:] = torch.tensor(get(obs, "q"), dtype=torch.float64)
+    kin.goal[:] = torch.tensor(get(obs, "goal"), dtype=torch.float64)
     gaps = []
     for k in range(200):
         a = 0.5 * np.sin(0.05 * k + np.arange(n))
         o, *_ = pb.step(a)
         kin.step(torch.tensor(a[None]))
-        gaps.append(np.linalg.norm(o[2 * n : 2 * n + 3] - kin.p[0].numpy()))
+        gaps.append(np.linalg.norm(get(o, "p_ee") - kin.p[0].numpy()))
     pb.close()
     assert max(gaps) < 5e-3
 
@@ -55,7 +56,7 @@ def test_reward_and_reference_match_the_pybullet_env():
     for i in range(8):
         p_ref = reference_point(env.p0[i].numpy(), env.goal[i].numpy(), 5, 200)
         assert np.allclose(info["p_ref"][i].numpy(), p_ref)
-        hand, _ = reward_terms(env.p[i].numpy(), p_ref, env.goal[i].numpy(), cfg)
+        hand, _ = reward(cfg, env.p[i].numpy(), p_ref, env.goal[i].numpy())
         assert float(r[i]) == pytest.approx(hand, abs=1e-6)
 
 

@@ -1,4 +1,4 @@
-"""SPEC §7 metrics on synthetic trajectories whose answers are known by hand."""
+"""method §7 metrics on synthetic trajectories whose answers are known by hand."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from envs.metrics import EpisodeRecorder, episode_metrics, stability_metrics
+from envs.task import TaskConfig, observation_layout
 
 
 def line(xs, y=0.0):
@@ -52,7 +53,7 @@ def test_stability_metrics_by_hand():
 
 
 def test_recorder_collects_what_metrics_need():
-    rec = EpisodeRecorder(1)
+    rec = EpisodeRecorder(observation_layout(TaskConfig(), 1))
     obs = lambda q, p: np.array([q, 0.0, p, 0.0, 0.0, 1.0, 0.0, 0.0])  # noqa: E731  n = 1
     rec.reset(obs(0.0, 0.0), {"p_ref": np.zeros(3)})
     rec.step(np.array([0.5]), obs(0.1, 0.5), 1.0, {"p_ref": np.array([0.5, 0, 0])})

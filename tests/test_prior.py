@@ -1,4 +1,4 @@
-"""SPEC §2 prior: entries against values computed by hand from the formulas, and JSON round trips."""
+"""method §2 prior: entries against values computed by hand from the formulas, and JSON round trips."""
 
 from __future__ import annotations
 
@@ -58,7 +58,7 @@ def test_paper_weights_and_adjacency(paper):
 def test_iiwa_urdf_ranges_and_gaps():
     chain = extract_chain(robots.get("iiwa").urdf)
     assert np.allclose(chain.ranges_deg, R, atol=1e-6)
-    # SPEC §1: joint origins at q = 0 lie 202.5, 204.5, 215.5, 184.5, 215.5, 81.0 mm apart
+    # method §1: joint origins at q = 0 lie 202.5, 204.5, 215.5, 184.5, 215.5, 81.0 mm apart
     assert np.allclose(chain.link_lengths[:6] * 1000, [202.5, 204.5, 215.5, 184.5, 215.5, 81.0], atol=1e-9)
 
 

@@ -1,4 +1,4 @@
-"""SPEC §5 TD3: the target on a hand-built batch, policy delay, soft updates, the replay buffer."""
+"""method §5 TD3: the target on a hand-built batch, policy delay, soft updates, the replay buffer."""
 
 from __future__ import annotations
 

@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from agents import NetConfig, make_actor
+from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
 from tools.checkpoint import load_checkpoint
 from tools.evaluate import main as evaluate_main
@@ -210,7 +211,8 @@ def test_compiled_kinematic_run_saves_plain_weights_that_evaluate(tmp_path, caps
     assert p.wait(timeout=400) == 0, p.stderr.read()[-2000:]
     ck = load_checkpoint(run, robot="iiwa", actor="mlp")
     assert ck["config"]["compile"] and ck["step"] == 1600
-    plain = make_actor("mlp", StructuralPrior.from_dict(ck["prior"]), NetConfig(), ck["a_max"])
+    layout = ObsLayout.from_dict(ck["layout"])
+    plain = make_actor("mlp", StructuralPrior.from_dict(ck["prior"]), NetConfig(), ck["a_max"], layout)
     assert set(ck["agent"]["actor"]) == set(plain.state_dict())  # no torch.compile wrapper prefixes
     capsys.readouterr()
     assert evaluate_main([str(run), "--episodes", "1"]) == 0

@@ -15,7 +15,7 @@ from structprior.errors import StructPriorError
 from structprior.files import atomic_write
 
 SCHEMA = "structprior.checkpoint"
-VERSION = 1
+VERSION = 2  # 2: observation layout, task and robot spec recorded; one collection loop
 CHECKPOINT_NAME = "checkpoint.pt"
 
 

@@ -1,6 +1,6 @@
-"""`evaluate RUN_DIR_OR_CHECKPOINT [--episodes N] [--stability]`: SPEC §7 metrics of a trained
-actor on its robot's held-out targets, mean ± std, with the DLS reference beside it.
-Writes ``evaluation.json`` next to the checkpoint.
+"""`evaluate RUN_DIR_OR_CHECKPOINT [--episodes N] [--stability] [--robot R]`: method §7 metrics of a
+trained actor on its robot's held-out targets (in PyBullet, on the run's task), mean ± std, with the
+DLS reference beside it. Writes ``evaluation.json`` next to the checkpoint.
 """
 
 from __future__ import annotations
@@ -11,16 +11,18 @@ import sys
 
 import torch
 
-from agents import RunConfig, make_actor
+import robots
+from agents import ActorPolicy, make_actor
 from envs import TrackingEnv
 from envs.dls import DLSController
 from envs.evaluation import STABILITY_LEVELS, evaluate_policy, format_table, stability_study
 from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
+from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
 from tools.checkpoint import load_checkpoint, resolve_checkpoint
 from tools.common import run_cli
-from tools.train import ActorPolicy
+from tools.config import RunConfig
 
 
 def load_policy(path: str) -> tuple[ActorPolicy, RunConfig, dict]:
@@ -29,7 +31,8 @@ def load_policy(path: str) -> tuple[ActorPolicy, RunConfig, dict]:
     try:
         cfg = RunConfig.from_dict(ck["config"])
         prior = StructuralPrior.from_dict(ck["prior"], where=f"{path} (prior)")
-        actor = make_actor(cfg.actor, prior, cfg.net, float(ck["a_max"]))
+        layout = ObsLayout.from_dict(ck["layout"])
+        actor = make_actor(cfg.actor, prior, cfg.net, float(ck["a_max"]), layout)
         actor.load_state_dict(ck["agent"]["actor"])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         if isinstance(exc, StructPriorError):
@@ -40,14 +43,14 @@ def load_policy(path: str) -> tuple[ActorPolicy, RunConfig, dict]:
 
 def evaluate_dls(args) -> int:
     """`evaluate dls --robot R`: the reference controller's table (and stability study) alone."""
-    env = TrackingEnv(args.robot or "iiwa")
+    env = TrackingEnv(robots.resolve(args.robot or "iiwa"))
     dls = DLSController.for_env(env)
     summary = {"dls": evaluate_policy(env, dls, args.episodes)[0]}
     print(f"dls on {env.spec_robot.name}, {args.episodes} held-out episodes")
     print(format_table(summary))
     if args.stability:
         study = stability_study(env, dls, args.episodes)
-        print("\nstability study (SPEC §7)")
+        print("\nstability study (method §7)")
         print(format_table({f"σ_q={s:.2f}": v for s, v in study.items()}))
     env.close()
     return 0
@@ -56,9 +59,9 @@ def evaluate_dls(args) -> int:
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="evaluate", description=__doc__.split("\n")[0])
     p.add_argument("run", metavar="RUN_DIR_OR_CHECKPOINT", help="or 'dls' for the reference controller alone")
-    p.add_argument("--robot", help="robot for 'dls' (default iiwa)")
+    p.add_argument("--robot", help="robot name or URDF for 'dls' (default iiwa); a run evaluates on its own robot")
     p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--stability", action="store_true", help="run the SPEC §7 perturbation study too")
+    p.add_argument("--stability", action="store_true", help="run the method §7 perturbation study too")
     return p
 
 
@@ -69,7 +72,11 @@ def _main(argv: list[str] | None = None) -> int:
     if args.run == "dls":
         return evaluate_dls(args)
     policy, cfg, ck = load_policy(args.run)
-    env = TrackingEnv(cfg.robot)
+    if args.robot is not None and args.robot != cfg.robot:
+        raise StructPriorError(
+            f"{args.run} is a policy of robot '{cfg.robot}'; actors are bound to their robot's joints, drop --robot"
+        )
+    env = TrackingEnv(robots.RobotSpec.from_dict(cfg.robot_spec), cfg.task)
     dls = DLSController.for_env(env)
     with torch.no_grad():
         results = {
@@ -82,7 +89,7 @@ def _main(argv: list[str] | None = None) -> int:
     if args.stability:
         study = {name: stability_study(env, pol, args.episodes) for name, pol in ((cfg.actor, policy), ("dls", dls))}
         keys = ("negative_dV_ratio", "final_error", "recovery_step", "stability_success")
-        print("\nstability study (SPEC §7)")
+        print("\nstability study (method §7)")
         for sigma in STABILITY_LEVELS:
             sub = {n: {k: study[n][sigma][k] for k in keys} for n in study}
             print(f"\nσ_q = {sigma:.2f} rad\n{format_table(sub)}")

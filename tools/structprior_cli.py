@@ -1,4 +1,4 @@
-"""`structprior build` / `structprior show`: make, print and save a structural prior (SPEC §1–§3)."""
+"""`structprior build` / `structprior show`: make, print and save a structural prior (method §1–§3)."""
 
 from __future__ import annotations
 
@@ -77,7 +77,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     if args.episodes <= 0:
         raise StructPriorError(f"--episodes must be positive, got {args.episodes}")
     if args.policy == "dls":
-        spec = robots.get(args.robot or "iiwa")
+        spec, task = robots.resolve(args.robot or "iiwa"), None
         env = TrackingEnv(spec)
         policy, actor, label = DLSController.for_env(env), None, "dls"
         env.close()
@@ -87,9 +87,9 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         policy, cfg, _ = load_policy(args.policy)
         if args.robot and args.robot != cfg.robot:
             raise StructPriorError(f"{args.policy} is a policy for robot '{cfg.robot}', not '{args.robot}'")
-        spec, actor, label = robots.get(cfg.robot), policy.actor, cfg.actor
+        spec, actor, label, task = robots.RobotSpec.from_dict(cfg.robot_spec), policy.actor, cfg.actor, cfg.task
     out = Path(args.out or f"inspect_{label}_{spec.name}.rrd")
-    rows = inspect_recording(policy, actor, spec, out, args.episodes)
+    rows = inspect_recording(policy, actor, spec, out, args.episodes, task)
     for i, m in enumerate(rows):
         rmse, dev = m["rmse"] * 1000, m["max_deviation"] * 1000
         print(f"episode {i}: success {m['success']:.0f}  RMSE {rmse:.1f} mm  max dev {dev:.1f} mm")

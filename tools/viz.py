@@ -189,7 +189,9 @@ class TrainingRecorder:
             self.rec = None
 
 
-def inspect_recording(policy, actor, spec: robots.RobotSpec, out: str | Path, episodes: int = 1) -> list[dict]:
+def inspect_recording(
+    policy, actor, spec: robots.RobotSpec, out: str | Path, episodes: int = 1, task=None
+) -> list[dict]:
     """`structprior inspect`: rollouts (one per ``episode`` time) and, for GT actors, the biases."""
     from envs import TrackingEnv
     from envs.evaluation import HELD_OUT_SEED, run_episode
@@ -198,7 +200,7 @@ def inspect_recording(policy, actor, spec: robots.RobotSpec, out: str | Path, ep
     tree = log_urdf(rec, spec.urdf, spec.package_dirs)
     if actor is not None and hasattr(actor, "biases"):
         log_biases(rec, actor)
-    env = TrackingEnv(spec)
+    env = TrackingEnv(spec, task)
     rows = []
     for e in range(episodes):
         rec.set_time("episode", sequence=e)

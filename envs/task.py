@@ -1,0 +1,204 @@
+"""The tracking task, defined once: constants, observation, reference, reward, targets, episode end.
+
+Both simulators — the PyBullet env (numpy, one arm) and the kinematic twin (torch, E arms) — call
+these functions; each function works on numpy arrays and torch tensors alike (it picks the array
+namespace from its inputs), so the task cannot drift between them. A simulator's job is only to
+produce the next (q, q̇, p_ee); everything the learner sees or is paid for is decided here.
+
+Task variants are values of one type, :class:`TaskConfig`, selected by ``variant`` and recorded
+in every run's ``config.json``. ``"paper"`` is the paper's task (method §6).
+
+To add an observation field: one :data:`FIELDS` entry (size, unit, meaning, how to compute it from
+a :class:`Snapshot`) and its name in :data:`VARIANT_FIELDS`. To add a reward term: one line in
+:func:`reward_terms` and its weight in :class:`TaskConfig`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+
+from structprior.errors import StructPriorError
+from structprior.layout import ObsField, ObsLayout
+
+TARGET_BATCH = 256  # FK samples per target-sampling round
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """Every constant of the task; the defaults are the paper's (method §6)."""
+
+    variant: str = "paper"  # which observation and reward: see VARIANT_FIELDS / reward_terms
+    time_step: float = 1.0 / 240.0  # s, PyBullet physics step
+    physics_steps: int = 10  # per control step → 24 Hz control
+    episode_steps: int = 200  # truncation
+    reference_horizon: int = 200  # T of p_ref(t) = p_0 + min(t/T, 1)(g − p_0)
+    success_threshold: float = 0.05  # m
+    w_goal: float = 0.3
+    w_track: float = 0.4
+    w_success: float = 0.3
+    goal_exp_scale: float = 10.0  # r_goal = −tanh(d) + exp(−10 d)
+    track_exp_scale: float = 5.0  # r_track = exp(−5 ||p_ee − p_ref||)
+    default_force: float = 150.0  # N·m when the URDF gives no effort
+    gravity: float = -9.81
+    init_noise_std: float = 0.0  # σ_q of the initial joint perturbation (stability study), rad
+    terminate_on_success: bool = False
+    min_target_distance: float = 0.10  # m from the home end-effector position (ours: no trivial episodes)
+    max_target_tries: int = 20000  # FK samples before the target box is declared unreachable
+
+    def __post_init__(self):
+        if self.variant not in VARIANT_FIELDS:
+            raise StructPriorError(f"unknown task variant '{self.variant}'; known: {', '.join(VARIANT_FIELDS)}")
+        for name in ("time_step", "success_threshold", "reference_horizon", "episode_steps", "physics_steps"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise StructPriorError(f"task field {name} must be a positive number, got {v!r}")
+
+    @property
+    def control_dt(self) -> float:
+        return self.time_step * self.physics_steps
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TaskConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise StructPriorError(f"unknown task fields: {', '.join(sorted(unknown))}")
+        return cls(**d)
+
+
+# --- observation -------------------------------------------------------------------------------
+class Snapshot(NamedTuple):
+    """What a simulator knows after a reset or a step (arrays: numpy (…) or torch (E, …))."""
+
+    q: Any  # joint angles, rad
+    qd: Any  # joint velocities, rad/s
+    p_ee: Any  # end-effector position, m
+    goal: Any  # target position, m
+    p0: Any  # end-effector position at the episode start, m
+    t: Any  # control steps taken in this episode (int or (E,) tensor)
+
+
+@dataclass(frozen=True)
+class FieldDef:
+    size: Callable[[int], int]  # of the joint count N
+    unit: str
+    meaning: str
+    value: Callable[[Snapshot, TaskConfig], Any]
+
+
+FIELDS: dict[str, FieldDef] = {
+    "q": FieldDef(lambda n: n, "rad", "joint angles, chain order", lambda s, c: s.q),
+    "qd": FieldDef(
+        lambda n: n, "rad/s", "joint velocities (PyBullet: measured; twin: (q_t − q_{t−1})/Δt)", lambda s, c: s.qd
+    ),
+    "p_ee": FieldDef(lambda n: 3, "m", "end-effector position in the base frame", lambda s, c: s.p_ee),
+    "goal": FieldDef(lambda n: 3, "m", "target position g in the base frame", lambda s, c: s.goal),
+}
+
+VARIANT_FIELDS: dict[str, tuple[str, ...]] = {"paper": ("q", "qd", "p_ee", "goal")}
+
+TASKS = {"paper": TaskConfig()}
+
+
+def make_task(name: str = "paper", **overrides) -> TaskConfig:
+    """A named task variant, with field overrides (``make_task("paper", episode_steps=100)``)."""
+    if name not in TASKS:
+        raise StructPriorError(f"unknown task '{name}'; known: {', '.join(TASKS)}")
+    return replace(TASKS[name], **overrides)
+
+
+def observation_layout(cfg: TaskConfig, n: int) -> ObsLayout:
+    """The named observation layout of a task variant for an N-joint arm."""
+    return ObsLayout(
+        tuple(ObsField(f, FIELDS[f].size(n), FIELDS[f].unit, FIELDS[f].meaning) for f in VARIANT_FIELDS[cfg.variant])
+    )
+
+
+def observe(cfg: TaskConfig, snap: Snapshot):
+    """The float32 observation: the variant's fields, concatenated in layout order."""
+    parts = [FIELDS[f].value(snap, cfg) for f in VARIANT_FIELDS[cfg.variant]]
+    if isinstance(snap.q, torch.Tensor):
+        return torch.cat(parts, dim=-1).float()
+    return np.concatenate(parts).astype(np.float32)
+
+
+# --- reference, reward, episode end --------------------------------------------------------------
+def _xp(x):
+    return torch if isinstance(x, torch.Tensor) else np
+
+
+def _norm(x):
+    return _xp(x).sqrt((x * x).sum(-1))
+
+
+def reference_point(p0, goal, t, horizon: int):
+    """p_ref(t) = p_0 + min(t/T, 1)(g − p_0). ``t``: int, or a float tensor (E, 1) for E arms."""
+    frac = _xp(p0).clip(t / horizon, 0.0, 1.0)
+    return p0 + frac * (goal - p0)
+
+
+def reward_terms(cfg: TaskConfig, p_ee, p_ref, goal) -> dict[str, Any]:
+    """The reward's named terms and the goal distance d (method §6), per arm."""
+    xp = _xp(p_ee)
+    d = _norm(p_ee - goal)
+    return {
+        "distance": d,
+        "r_goal": -xp.tanh(d) + xp.exp(-cfg.goal_exp_scale * d),
+        "r_track": xp.exp(-cfg.track_exp_scale * _norm(p_ee - p_ref)),
+        "r_success": (d < cfg.success_threshold) * 1.0,
+    }
+
+
+def reward(cfg: TaskConfig, p_ee, p_ref, goal) -> tuple[Any, dict[str, Any]]:
+    """r = w_goal r_goal + w_track r_track + w_success r_success, and its terms."""
+    parts = reward_terms(cfg, p_ee, p_ref, goal)
+    r = cfg.w_goal * parts["r_goal"] + cfg.w_track * parts["r_track"] + cfg.w_success * parts["r_success"]
+    return r, parts
+
+
+def episode_end(cfg: TaskConfig, distance, t) -> tuple[Any, Any, Any]:
+    """(success, terminated, truncated) after step t."""
+    success = distance < cfg.success_threshold
+    terminated = success & cfg.terminate_on_success
+    truncated = (t >= cfg.episode_steps) & ~terminated
+    return success, terminated, truncated
+
+
+# --- targets -----------------------------------------------------------------------------------
+def target_ok(cfg: TaskConfig, p, box_low, box_high, home_ee):
+    """A target is inside the box and at least ``min_target_distance`` from home (no trivial episode)."""
+    in_box = (p >= box_low).all(-1) & (p <= box_high).all(-1)
+    return in_box & (_norm(p - home_ee) >= cfg.min_target_distance)
+
+
+def sample_targets(
+    cfg: TaskConfig, k: int, draw: Callable[[int], Any], fk: Callable[[Any], Any], box_low, box_high, home_ee
+):
+    """k reachable targets: FK of uniform in-limits configurations (``draw(m)`` → (m, N)) that pass
+    :func:`target_ok`, in draw order. Reachable by construction; a box that no sample lands in is
+    reported instead of looping forever."""
+    found, have = [], 0
+    for _ in range(math.ceil(cfg.max_target_tries / TARGET_BATCH)):
+        p = fk(draw(max(4 * (k - have), TARGET_BATCH)))
+        p = p[target_ok(cfg, p, box_low, box_high, home_ee)][: k - have]
+        found.append(p)
+        have += len(p)
+        if have == k:
+            return torch.cat(found) if isinstance(p, torch.Tensor) else np.concatenate(found)
+    raise ValueError(
+        f"target box {_fmt(box_low)}–{_fmt(box_high)} is unreachable: none of {cfg.max_target_tries} in-limits "
+        f"configurations lands inside it ≥ {cfg.min_target_distance} m from home; choose a box in the workspace"
+    )
+
+
+def _fmt(v) -> str:
+    return "(" + ", ".join(f"{float(x):.3g}" for x in v) + ")"

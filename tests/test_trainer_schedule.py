@@ -1,0 +1,186 @@
+"""The trainer's schedule with a fake vector env and a fake agent: no physics, no networks, < 1 s.
+
+Checks warm-up, updates per transition, evaluation and checkpoint cadence, next-step autoreset
+bookkeeping, and that a run stopped at a checkpoint and resumed repeats the uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from agents import ReplayBuffer
+from tools.config import preset
+from tools.trainer import Trainer
+
+N, D = 2, 5
+
+
+class FakeVectorEnv:
+    """E envs whose episodes last ``horizon`` steps; obs = [t, env id, step count, 0, 0]."""
+
+    checkpoint_anytime = False
+    torch_native = True
+
+    def __init__(self, num_envs: int, horizon: int):
+        self.num_envs, self.horizon = num_envs, horizon
+        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (N,))
+        self.t = torch.zeros(num_envs)
+        self.resets = 0
+        self.steps = 0
+        self.rng_state = 0
+
+    def _obs(self):
+        return torch.stack([self.t, torch.arange(self.num_envs) * 1.0, torch.full_like(self.t, self.steps)], -1).repeat(
+            1, 2
+        )[:, :D]
+
+    def reset(self, seed=None):
+        self.resets += 1
+        self.rng_state = seed if seed is not None else self.rng_state + 1
+        self.t[:] = 0
+        return self._obs(), {}
+
+    def step(self, a):
+        self.steps += 1
+        self.t += 1
+        done = self.t >= self.horizon
+        return self._obs(), a.sum(-1), torch.zeros_like(done), done, {}
+
+    def state_dict(self):
+        return {"rng_state": self.rng_state, "steps": self.steps}
+
+    def load_state_dict(self, d):
+        self.rng_state, self.steps = d["rng_state"], d["steps"]
+
+    def close(self):
+        pass
+
+
+class FakeAgent:
+    """Counts calls; its 'weights' are a running sum of the sampled batches (so resume is checkable)."""
+
+    device = torch.device("cpu")
+
+    def __init__(self):
+        self.updates, self.explored, self.random = 0, 0, 0
+        self.actor = torch.nn.Linear(D, N)
+        self.w = torch.zeros(())
+
+    def random_actions(self, batch, n, gen):
+        self.random += 1
+        return torch.rand(batch, n, generator=gen) * 2 - 1
+
+    def explore(self, s, gen):
+        self.explored += 1
+        return torch.rand(s.shape[0], N, generator=gen) * 0.1
+
+    def update(self, batch, gen):
+        self.updates += 1
+        self.w = self.w + batch[0].sum() + batch[2].sum()
+        return {"critic_loss": float(self.w)}
+
+    def state_dict(self):
+        return {"w": self.w.clone(), "updates": self.updates}
+
+    def load_state_dict(self, d):
+        self.w, self.updates = d["w"].clone(), d["updates"]
+
+
+class FakeEpisode:
+    def metrics(self):
+        return {"success": 1.0, "rmse": 0.01}
+
+
+def make(tmp_path, E=4, horizon=10, total=200, **over):
+    cfg = preset(
+        "quick",
+        num_envs=E,
+        total_steps=total,
+        warmup_steps=40,
+        train_every=2,
+        updates_per_round=3,
+        batch_size=8,
+        eval_every=100,
+        checkpoint_every=60,
+        eval_episodes=1,
+        **over,
+    )
+    evals = []
+
+    def evaluate_fn(policy):
+        evals.append(policy.name)
+        return [FakeEpisode()]
+
+    env, agent = FakeVectorEnv(E, horizon), FakeAgent()
+    buffer = ReplayBuffer(D, N, 10_000)
+    trainer = Trainer(cfg, tmp_path, env, agent, buffer, evaluate_fn)
+    return trainer, env, agent, evals
+
+
+def read_steps(path):
+    import json
+
+    return [json.loads(ln)["step"] for ln in path.read_text().splitlines()]
+
+
+def test_schedule(tmp_path):
+    trainer, env, agent, evals = make(tmp_path)
+    trainer.train()
+    # transitions: E=4 per real vector step; episodes of 10 steps, one reset between them
+    assert trainer.step == 200 and trainer.buffer.size == 200
+    assert env.resets == 200 // 40  # one reset per 10-step round of 4 envs
+    assert agent.random == 10 and agent.explored == 40  # random until 40 transitions, then explore
+    # updates per transition = updates_per_round / train_every = 1.5, after warm-up only
+    assert agent.updates == (200 - 40) * 3 // 2
+    assert read_steps(tmp_path / "metrics.jsonl") == [100, 200] and len(evals) == 2
+    assert read_steps(tmp_path / "episodes.jsonl") == [40, 80, 120, 160, 200]
+    assert trainer.episode == 20
+
+
+def test_checkpoints_wait_for_episode_ends_without_mid_episode_state(tmp_path, monkeypatch):
+    trainer, *_ = make(tmp_path, horizon=25)  # checkpoint due at 60, 120, …; episodes end every 100
+    saved = []
+    monkeypatch.setattr(trainer, "save", lambda: saved.append(trainer.step))
+    trainer.train()
+    assert saved == [100, 200]  # the first boundary after each due step, and the end
+
+
+def test_twin_like_env_checkpoints_mid_episode(tmp_path, monkeypatch):
+    trainer, env, *_ = make(tmp_path, horizon=25)
+    env.checkpoint_anytime = True
+    saved = []
+    monkeypatch.setattr(trainer, "save", lambda: saved.append(trainer.step))
+    trainer.train()
+    assert saved == [60, 120, 180, 200]
+
+
+@pytest.mark.parametrize("stop_at", [60, 120])
+def test_stop_and_resume_repeats_the_uninterrupted_run(tmp_path, stop_at):
+    ref, *_ = make(tmp_path / "ref")
+    (tmp_path / "ref").mkdir()
+    ref.train()
+    (tmp_path / "cut").mkdir()
+    cut, *_ = make(tmp_path / "cut")
+
+    class StopAt:  # a signal handler's effect: stop_requested once the run passes stop_at
+        def start(self, trainer): ...
+        def evaluation(self, *a): ...
+        def close(self): ...
+        def scalars(self, step, row):
+            cut.stop_requested |= step >= stop_at
+
+    cut.logger = StopAt()
+    cut.train()
+    assert cut.step < 200
+    ck = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)
+    again, env, agent, _ = make(tmp_path / "cut")
+    again.restore(ck)
+    again.train()
+    assert again.step == ref.step and torch.equal(agent.w, ref.agent.w) and agent.updates == ref.agent.updates
+    assert torch.equal(again.buffer.s[:200], ref.buffer.s[:200])
+    assert np.array_equal(
+        read_steps(tmp_path / "cut" / "metrics.jsonl"), read_steps(tmp_path / "ref" / "metrics.jsonl")
+    )

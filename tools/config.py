@@ -1,0 +1,138 @@
+"""One run's whole configuration, and the presets.
+
+A :class:`RunConfig` is what ``config.json`` records: robot (and the exact :class:`RobotSpec` it
+resolved to), actor, task variant with every task constant, network sizes, TD3 and schedule
+settings. Presets:
+
+- ``paper``: Tables 1–2 verbatim (500k steps, 25k warm-up, batch 512, lr 1e-5, τ = 0.003) and,
+  on the iiwa, the paper's printed prior constants (prior preset ``paper``).
+- ``quick``: for a 2-core CPU — 60k steps, 2k warm-up, batch 128, lr 1e-3 (at 1e-5, 30k updates
+  barely move the networks; 1e-3 beat 3e-4 in our MLP trials), τ = 0.005, one update per two
+  transitions; network sizes stay the paper's; prior from the URDF (prior preset ``urdf``).
+
+``prior = "auto"`` resolves, when a run is created, to ``paper`` for the paper preset on the iiwa
+(the only arm the paper's constants describe) and to ``urdf`` otherwise; config.json records the
+resolved value.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, replace
+
+from agents.config import NetConfig, TD3Config, build_dataclass
+from envs.task import TaskConfig, make_task
+from structprior.errors import StructPriorError
+
+SIMS = ("pybullet", "kinematic")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    robot: str = "iiwa"  # registered name or URDF path
+    actor: str = "gt"  # mlp | gnn | transformer | gt
+    preset: str = "paper"
+    seed: int = 0
+    device: str = "cpu"
+    sim: str = "pybullet"  # training simulator: "pybullet" (E PyBullet envs) or "kinematic" (the twin)
+    num_envs: int = 1  # E: environments stepped together
+    compile: bool = False  # torch.compile actor, critics and (twin) the env step
+    prior: str = "auto"  # prior preset: "urdf", "paper" or "auto" (see module docstring)
+    eval_every: int = 10_000  # transitions between held-out evaluations (always in PyBullet)
+    eval_episodes: int = 20
+    checkpoint_every: int = 10_000  # transitions between checkpoints (at the next checkpointable step)
+    net: NetConfig = field(default_factory=NetConfig)
+    td3: TD3Config = field(default_factory=TD3Config)
+    task: TaskConfig = field(default_factory=TaskConfig)
+    robot_spec: dict | None = None  # the resolved RobotSpec (RobotSpec.to_dict), filled when a run is made
+
+    def __post_init__(self):
+        if self.sim not in SIMS:
+            raise StructPriorError(f"unknown sim '{self.sim}'; known: {', '.join(SIMS)}")
+        for name in ("num_envs", "eval_every", "eval_episodes", "checkpoint_every"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) > 0):
+                raise StructPriorError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> RunConfig:
+        d = dict(d)
+        sub = {
+            "net": build_dataclass(NetConfig, d.pop("net")),
+            "td3": build_dataclass(TD3Config, d.pop("td3")),
+            "task": TaskConfig.from_dict(d.pop("task")),
+        }
+        return build_dataclass(cls, d | sub)
+
+
+PRESETS = {
+    "paper": RunConfig(),
+    "quick": RunConfig(
+        preset="quick",
+        prior="urdf",
+        eval_every=5_000,
+        eval_episodes=10,
+        checkpoint_every=5_000,
+        td3=TD3Config(
+            total_steps=60_000,
+            warmup_steps=2_000,
+            batch_size=128,
+            buffer_size=200_000,
+            actor_lr=1e-3,
+            critic_lr=1e-3,
+            tau=0.005,
+            train_every=2,
+        ),
+    ),
+}
+
+_SECTIONS = {"td3": TD3Config, "net": NetConfig, "task": TaskConfig}
+
+
+def split_overrides(overrides: dict) -> tuple[dict, dict[str, dict], dict]:
+    """Route ``{key: value}`` to (run fields, {section: fields}, robot fields).
+
+    Keys may be dotted (``td3.actor_lr``, ``task.w_goal``, ``robot.home``) or bare; a bare key goes
+    to the one config that has a field of that name.
+    """
+    run_keys = {f.name for f in fields(RunConfig)} - set(_SECTIONS)
+    run, sections, robot = {}, {s: {} for s in _SECTIONS}, {}
+    for key, value in overrides.items():
+        head, dot, tail = key.partition(".")
+        if dot and head == "robot":
+            robot[tail] = value
+        elif dot and head in _SECTIONS:
+            sections[head][tail] = value
+        elif key in run_keys:
+            run[key] = value
+        else:
+            owners = [s for s, cls in _SECTIONS.items() if key in {f.name for f in fields(cls)}]
+            if not owners:
+                raise StructPriorError(
+                    f"unknown config field '{key}'; run fields: {', '.join(sorted(run_keys))}; "
+                    "or td3.*, net.*, task.*, robot.* (see config.json of any run)"
+                )
+            sections[owners[0]][key] = value
+    return run, sections, robot
+
+
+def preset(name: str, task_variant: str | None = None, **overrides) -> RunConfig:
+    """The named preset with overrides (bare or dotted keys; ``robot.*`` keys are not accepted here)."""
+    if name not in PRESETS:
+        raise StructPriorError(f"unknown preset '{name}'; known: {', '.join(PRESETS)}")
+    run, sections, robot = split_overrides(overrides)
+    if robot:
+        raise StructPriorError("robot.* overrides are resolved with the robot (tools.trainer.resolve_spec)")
+    cfg = PRESETS[name]
+    base_task = make_task(task_variant) if task_variant else cfg.task
+    try:
+        return replace(
+            cfg,
+            td3=replace(cfg.td3, **sections["td3"]),
+            net=replace(cfg.net, **sections["net"]),
+            task=replace(base_task, **sections["task"]),
+            **run,
+        )
+    except TypeError as exc:
+        raise StructPriorError(f"bad config override: {exc}") from None
