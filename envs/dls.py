@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs.kinematics import PinocchioArm
 from envs.task import TaskConfig, observation_layout, reference_point
+from structprior.kinematics import PinocchioArm
 from structprior.layout import ObsLayout
 
 

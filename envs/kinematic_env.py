@@ -11,8 +11,8 @@ The API is Gymnasium's ``VectorEnv`` with next-step autoreset: an env whose epis
 reset by the following ``step``, which returns its first observation with reward 0 and both flags
 false. It is registered: ``gym.make_vec("structprior/Tracking-v0", num_envs=E,
 vectorization_mode="vector_entry_point", robot=…)``. Observations, rewards and flags are torch
-tensors on the env's device; actions may be tensors or arrays. The whole state is a dict of tensors (:meth:`state_dict`), so training can
-checkpoint mid-episode and resume exactly.
+tensors on the env's device; actions may be tensors or arrays. The whole state is a dict of
+tensors (:meth:`state_dict`), so training can checkpoint mid-episode and resume exactly.
 
 ``compile=True`` runs the per-step transition (integration, FK, reward) through ``torch.compile``
 (one graph per E; ~10 s to build). It gives the same numbers (tested); on the 2-core CPU it fuses

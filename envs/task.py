@@ -87,6 +87,13 @@ class Snapshot(NamedTuple):
     t: Any  # control steps taken in this episode (int or (E,) tensor)
 
 
+def column(x, like):
+    """A per-arm scalar (a number, or (E,) for E arms) as a (…, 1) array matching ``like``'s batch shape."""
+    if isinstance(like, torch.Tensor):
+        return torch.as_tensor(x, dtype=like.dtype, device=like.device).reshape(*like.shape[:-1], 1)
+    return np.reshape(np.asarray(x, dtype=like.dtype), (*like.shape[:-1], 1))
+
+
 @dataclass(frozen=True)
 class FieldDef:
     size: Callable[[int], int]  # of the joint count N

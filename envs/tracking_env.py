@@ -28,9 +28,9 @@ from pybullet_utils import bullet_client
 
 import robots
 from envs import task as T
-from envs.kinematics import PinocchioArm
 from envs.task import TaskConfig
 from structprior.chain import Chain, extract_chain
+from structprior.kinematics import PinocchioArm
 
 
 class TrackingEnv(gym.Env):

@@ -6,8 +6,8 @@ argument: a registered name, a registered robot's URDF, or any other URDF path. 
 deterministic (fixed seeds), so the same file always gives the same spec.
 
 Kinematics use pinocchio on the *sanitised* URDF text (the safe parser of :mod:`structprior.urdf`),
-with every joint off the chain locked at 0 — the same model ``envs.kinematics.PinocchioArm`` builds,
-so positions are in the URDF root frame, as in PyBullet with a fixed base.
+through :class:`structprior.kinematics.PinocchioArm` (the model the envs use), so positions are in
+the URDF root frame, as in PyBullet with a fixed base.
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from lxml import etree
 
 import robots
 from robots import RobotSpec, check_box_order, coerce_field
@@ -25,6 +25,9 @@ from structprior.chain import Chain, extract_chain
 from structprior.errors import StructPriorError
 from structprior.prior import chain_reach
 from structprior.urdf import check_urdf_xml, read_urdf_bytes
+
+if TYPE_CHECKING:
+    from structprior.kinematics import PinocchioArm
 
 SEED = 0
 HOME_SIGMA_MIN = 0.10  # σ_d(J_pos) ≥ 10 % of the chain reach (the registered homes give 19–22 %)
@@ -43,44 +46,6 @@ MIN_EXTENT = 1e-3  # m; an end-effector that moves less than this is a zero-leng
 OVERRIDABLE = ("home", "velocity_bound", "target_low", "target_high", "workspace_scale", "package_dirs")
 
 
-class _Kin:
-    """Pinocchio FK/Jacobian of ``chain`` in chain order; continuous joints map angle → (cos, sin)."""
-
-    def __init__(self, urdf: Path, chain: Chain):
-        import pinocchio as pin  # lazy: `import robots` should not pay for pinocchio
-
-        self._pin = pin
-        xml = etree.tostring(check_urdf_xml(read_urdf_bytes(urdf), str(urdf)), encoding="unicode")
-        try:
-            full = pin.buildModelFromXML(xml)
-        except Exception as exc:  # pinocchio raises RuntimeError/ValueError on models yourdfpy accepted
-            raise StructPriorError(f"pinocchio cannot build {urdf}: {exc}".splitlines()[0]) from None
-        lock = [full.getJointId(n) for n in full.names[1:] if n not in set(chain.names)]
-        self.model = pin.buildReducedModel(full, lock, pin.neutral(full)) if lock else full
-        order = list(self.model.names[1:])
-        if order != list(chain.names):
-            raise StructPriorError(f"pinocchio's joint order {order} differs from the chain's {list(chain.names)}")
-        self.data = self.model.createData()
-        self.frame = self.model.getFrameId(chain.ee)
-        self._slots = [(j.idx_q, j.nq) for j in self.model.joints[1:]]
-
-    def _config(self, q: np.ndarray) -> np.ndarray:
-        x = np.empty(self.model.nq)
-        for qi, (iq, nq) in zip(q, self._slots):
-            x[iq : iq + nq] = (math.cos(qi), math.sin(qi)) if nq == 2 else (qi,)
-        return x
-
-    def fk(self, q: np.ndarray) -> np.ndarray:
-        self._pin.framesForwardKinematics(self.model, self.data, self._config(q))
-        return self.data.oMf[self.frame].translation.copy()
-
-    def singular_values(self, q: np.ndarray) -> np.ndarray:
-        """Singular values of the 3×N positional Jacobian (m/rad), largest first."""
-        pin = self._pin
-        J = pin.computeFrameJacobian(self.model, self.data, self._config(q), self.frame, pin.LOCAL_WORLD_ALIGNED)
-        return np.linalg.svd(J[:3], compute_uv=False)
-
-
 def derive_spec(
     urdf: str | Path, /, *, ee: str | None = None, base: str | None = None, name: str | None = None, **overrides
 ) -> RobotSpec:
@@ -93,7 +58,9 @@ def derive_spec(
     path = Path(urdf).absolute()
     given = _coerce_overrides(overrides)
     chain = extract_chain(path, ee=ee, base=base)
-    kin = _Kin(path, chain)
+    from structprior.kinematics import PinocchioArm  # lazy: `import robots` should not pay for pinocchio
+
+    kin = PinocchioArm(path, chain)
     points = sample_workspace(kin, chain)
     home = given.get("home") or derive_home(kin, chain)
     _check_home(home, chain)
@@ -155,7 +122,7 @@ def check_spec(spec: RobotSpec) -> RobotSpec:
     return spec
 
 
-def derive_home(kin: _Kin, chain: Chain) -> tuple[float, ...]:
+def derive_home(kin: PinocchioArm, chain: Chain) -> tuple[float, ...]:
     """Mid-range pose, nudged (seeded, smallest perturbation scale first) until the arm is non-singular.
 
     Why: the midpoint of the limits is often a stretched-out singularity (iiwa: straight up, σ = 0),
@@ -181,7 +148,7 @@ def derive_home(kin: _Kin, chain: Chain) -> tuple[float, ...]:
     return tuple(float(v) for v in best)
 
 
-def task_dim(kin: _Kin, chain: Chain) -> int:
+def task_dim(kin: PinocchioArm, chain: Chain) -> int:
     """How many independent directions the end-effector can move in (max rank of J_pos over seeded poses)."""
     qs = np.random.default_rng(SEED).uniform(chain.lower, chain.upper, (RANK_SAMPLES, chain.n))
     d = max(int(np.sum(kin.singular_values(q) > RANK_TOL)) for q in qs)
@@ -203,7 +170,7 @@ def derive_velocity_bound(chain: Chain) -> float:
     return VELOCITY_CAP
 
 
-def sample_workspace(kin: _Kin, chain: Chain) -> np.ndarray:
+def sample_workspace(kin: PinocchioArm, chain: Chain) -> np.ndarray:
     """End-effector positions (BOX_SAMPLES×3, root frame) of seeded uniform in-limits configurations.
 
     The task draws its targets the same way, so a box holding a share s of these points accepts a

@@ -9,9 +9,9 @@ import torch
 import robots
 from envs import TaskConfig, TrackingEnv
 from envs.kinematic_env import KinematicTrackingVectorEnv
-from envs.kinematics import PinocchioArm
 from envs.task import reference_point, reward
 from structprior import extract_chain
+from structprior.kinematics import PinocchioArm
 
 
 @pytest.mark.parametrize("robot", robots.names())

@@ -184,3 +184,13 @@ def test_stop_and_resume_repeats_the_uninterrupted_run(tmp_path, stop_at):
     assert np.array_equal(
         read_steps(tmp_path / "cut" / "metrics.jsonl"), read_steps(tmp_path / "ref" / "metrics.jsonl")
     )
+
+
+def test_run_config_round_trips_through_json():
+    import json
+
+    from tools.config import RunConfig
+
+    cfg = preset("quick", task_variant="paper", w_goal=0.5, actor_lr=3e-4, num_envs=8)
+    back = RunConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert back == cfg and back.task.w_goal == 0.5 and back.td3.actor_lr == 3e-4
