@@ -10,6 +10,7 @@ import statistics
 import time
 
 import numpy as np
+from results import recorded
 
 import robots
 from envs import TrackingEnv
@@ -36,12 +37,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--steps", type=int, default=400)
+    ap.add_argument("--record", action="store_true", help="also write the table into RESULTS.md")
     args = ap.parse_args()
-    print(f"{'robot':<8}{'N':>3}{'median steps/s':>16}{'min steps/s':>14}{'physics steps/s':>17}")
-    for name in robots.names():
-        med, lo = bench(name, args.runs, args.steps)
-        n = len(robots.get(name).home)
-        print(f"{name:<8}{n:>3}{med:>16.0f}{lo:>14.0f}{med * 10:>17.0f}")
+    block = "bench_env"
+    with recorded(block, args.record):
+        print(f"{'robot':<8}{'N':>3}{'median steps/s':>16}{'min steps/s':>14}{'physics steps/s':>17}")
+        for name in robots.names():
+            med, lo = bench(name, args.runs, args.steps)
+            n = len(robots.get(name).home)
+            print(f"{name:<8}{n:>3}{med:>16.0f}{lo:>14.0f}{med * 10:>17.0f}")
 
 
 if __name__ == "__main__":

@@ -17,6 +17,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from results import recorded
+
 from tools.config import preset
 from tools.trainer import build_trainer, resolve_config
 from tools.viz import TrainingRecorder
@@ -72,19 +74,22 @@ def main() -> None:
     ap.add_argument("--actor", default="gt")
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--record", action="store_true", help="also write the table into RESULTS.md")
     args = ap.parse_args()
-    plain, logged, spent, sizes = [], [], [], []
-    for _ in range(args.repeats):
-        plain.append(run(args.actor, args.steps, False)[0])
-        wall, s, size = run(args.actor, args.steps, True)
-        logged.append(wall)
-        spent.append(s / wall)
-        sizes.append(size)
-    p, lg = statistics.median(plain), statistics.median(logged)
-    print(f"\n{args.actor}, {args.steps} steps, evaluation every 1000 steps, median of {args.repeats}")
-    print(f"time inside the recorder   {100 * statistics.median(spent):5.1f} % of the run")
-    print(f"wall without / with --rerun {p:.1f} s / {lg:.1f} s ({100 * (lg / p - 1):+.1f} %)")
-    print(f"recording size             {statistics.median(sizes) / 1e6:5.1f} MB")
+    block = "bench_rerun"
+    with recorded(block, args.record):
+        plain, logged, spent, sizes = [], [], [], []
+        for _ in range(args.repeats):
+            plain.append(run(args.actor, args.steps, False)[0])
+            wall, s, size = run(args.actor, args.steps, True)
+            logged.append(wall)
+            spent.append(s / wall)
+            sizes.append(size)
+        p, lg = statistics.median(plain), statistics.median(logged)
+        print(f"\n{args.actor}, {args.steps} steps, evaluation every 1000 steps, median of {args.repeats}")
+        print(f"time inside the recorder   {100 * statistics.median(spent):5.1f} % of the run")
+        print(f"wall without / with --rerun {p:.1f} s / {lg:.1f} s ({100 * (lg / p - 1):+.1f} %)")
+        print(f"recording size             {statistics.median(sizes) / 1e6:5.1f} MB")
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from results import recorded
 
 from envs import TrackingEnv
 from tools.config import preset
@@ -87,20 +88,24 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=4000)
     ap.add_argument("--warmup", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--record", action="store_true", help="also write the table into RESULTS.md")
     args = ap.parse_args()
-    torch.manual_seed(0)
-    r_ours, r_sb3 = [], []
-    for _ in range(args.repeats):
-        r_ours.append(ours(args.steps, args.warmup))
-        r_sb3.append(sb3(args.steps, args.warmup))
-    mo, ms = statistics.median(r_ours), statistics.median(r_sb3)
-    print(
-        f"{args.steps} steps ({args.warmup} warm-up), torch threads {torch.get_num_threads()}, median of {args.repeats}"
-    )
-    print(f"{'loop':<26}{'env steps/s':>12}")
-    print(f"{'structprior TD3 (MLP)':<26}{mo:>12.1f}")
-    print(f"{'Stable-Baselines3 TD3':<26}{ms:>12.1f}")
-    print(f"ratio ours / SB3: {mo / ms:.2f}")
+    block = "bench_sb3"
+    with recorded(block, args.record):
+        torch.manual_seed(0)
+        r_ours, r_sb3 = [], []
+        for _ in range(args.repeats):
+            r_ours.append(ours(args.steps, args.warmup))
+            r_sb3.append(sb3(args.steps, args.warmup))
+        mo, ms = statistics.median(r_ours), statistics.median(r_sb3)
+        print(
+            f"{args.steps} steps ({args.warmup} warm-up), torch threads {torch.get_num_threads()}, "
+            f"median of {args.repeats}"
+        )
+        print(f"{'loop':<26}{'env steps/s':>12}")
+        print(f"{'structprior TD3 (MLP)':<26}{mo:>12.1f}")
+        print(f"{'Stable-Baselines3 TD3':<26}{ms:>12.1f}")
+        print(f"ratio ours / SB3: {mo / ms:.2f}")
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch
+from results import recorded
 
 import envs
 from envs import TrackingEnv
@@ -77,20 +78,23 @@ def main() -> None:
     ap.add_argument("--twin-envs", type=int, nargs="+", default=[1, 64, 1024, 4096])
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile'd twin rows")
+    ap.add_argument("--record", action="store_true", help="also write the table into RESULTS.md")
     args = ap.parse_args()
-    print(f"robot {args.robot}, torch threads {torch.get_num_threads()}, twin device {args.device}")
-    print(f"{'simulator':<34}{'env steps/s':>14}{'× PyBullet':>12}")
-    base = pybullet_single(args.robot, args.repeats)
-    print(f"{'PyBullet, 1 env':<34}{base:>14,.0f}{1.0:>12.1f}")
-    for e in args.workers:
-        r = pybullet_workers(args.robot, e, args.repeats)
-        print(f"{f'PyBullet, {e} envs in {e} processes':<34}{r:>14,.0f}{r / base:>12.1f}")
-    for e in args.twin_envs:
-        r = twin(args.robot, e, args.repeats, args.device)
-        print(f"{f'kinematic twin, E = {e}':<34}{r:>14,.0f}{r / base:>12.1f}")
-    for e in [] if args.no_compile else args.twin_envs:
-        r = twin(args.robot, e, args.repeats, args.device, compile=True)
-        print(f"{f'kinematic twin compiled, E = {e}':<34}{r:>14,.0f}{r / base:>12.1f}")
+    block = "bench_sim"
+    with recorded(block, args.record):
+        print(f"robot {args.robot}, torch threads {torch.get_num_threads()}, twin device {args.device}")
+        print(f"{'simulator':<34}{'env steps/s':>14}{'× PyBullet':>12}")
+        base = pybullet_single(args.robot, args.repeats)
+        print(f"{'PyBullet, 1 env':<34}{base:>14,.0f}{1.0:>12.1f}")
+        for e in args.workers:
+            r = pybullet_workers(args.robot, e, args.repeats)
+            print(f"{f'PyBullet, {e} envs in {e} processes':<34}{r:>14,.0f}{r / base:>12.1f}")
+        for e in args.twin_envs:
+            r = twin(args.robot, e, args.repeats, args.device)
+            print(f"{f'kinematic twin, E = {e}':<34}{r:>14,.0f}{r / base:>12.1f}")
+        for e in [] if args.no_compile else args.twin_envs:
+            r = twin(args.robot, e, args.repeats, args.device, compile=True)
+            print(f"{f'kinematic twin compiled, E = {e}':<34}{r:>14,.0f}{r / base:>12.1f}")
 
 
 if __name__ == "__main__":

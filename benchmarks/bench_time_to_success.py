@@ -23,6 +23,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from results import recorded
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -66,43 +68,49 @@ def main() -> None:
     ap.add_argument("--eval-every", type=int, default=2000)
     ap.add_argument("--compile", action="store_true", help="train --compile (both runs)")
     ap.add_argument("--out", help="keep the run directories under OUT/pybullet and OUT/kinematic")
+    ap.add_argument("--record", action="store_true", help="also write the table into RESULTS.md")
     args = ap.parse_args()
-    extra = ["--compile"] if args.compile else []
-    sims = {
-        "pybullet": extra,
-        "kinematic": ["--sim", "kinematic", "--num-envs", "16", "--updates-per-step", "4", *extra],
-    }
-    if args.out and Path(args.out).exists() and any(Path(args.out).iterdir()):
-        sys.exit(f"--out {args.out} exists and is not empty; pick another directory")
-    with tempfile.TemporaryDirectory() as tmp:
-        d = args.out or tmp
-        outs = {k: Path(d) / k for k in sims}
-        procs = {k: launch(outs[k], args.actor, v, args.eval_every) for k, v in sims.items()}
-        t0, hit = time.time(), {}
-        while time.time() - t0 < args.budget and len(hit) < len(sims):
-            time.sleep(5)
+    block = f"bench_time_to_success_{args.actor}" if args.actor != "mlp" else "bench_time_to_success"
+    with recorded(block, args.record):
+        extra = ["--compile"] if args.compile else []
+        sims = {
+            "pybullet": extra,
+            "kinematic": ["--sim", "kinematic", "--num-envs", "16", "--updates-per-step", "4", *extra],
+        }
+        if args.out and Path(args.out).exists() and any(Path(args.out).iterdir()):
+            sys.exit(f"--out {args.out} exists and is not empty; pick another directory")
+        with tempfile.TemporaryDirectory() as tmp:
+            d = args.out or tmp
+            outs = {k: Path(d) / k for k in sims}
+            procs = {k: launch(outs[k], args.actor, v, args.eval_every) for k, v in sims.items()}
+            t0, hit = time.time(), {}
+            while time.time() - t0 < args.budget and len(hit) < len(sims):
+                time.sleep(5)
+                for k in sims:
+                    if k not in hit:
+                        done = [r for r in rows(outs[k]) if r["success"] >= args.target]
+                        if done:
+                            hit[k] = done[0]
+                            procs[k].terminate()
+            for p in procs.values():
+                p.terminate()
+                p.wait()
+            print(
+                f"{args.actor}{' (compiled)' if args.compile else ''}: first held-out success ≥ {args.target:.2f} "
+                f"(budget {args.budget:.0f} s each, run together, evaluation every {args.eval_every} steps)"
+            )
+            print(f"{'training sim':<12}{'wall s':>9}{'env steps':>11}{'best success':>14}")
             for k in sims:
-                if k not in hit:
-                    done = [r for r in rows(outs[k]) if r["success"] >= args.target]
-                    if done:
-                        hit[k] = done[0]
-                        procs[k].terminate()
-        for p in procs.values():
-            p.terminate()
-            p.wait()
-        print(
-            f"{args.actor}{' (compiled)' if args.compile else ''}: first held-out success ≥ {args.target:.2f} "
-            f"(budget {args.budget:.0f} s each, run together, evaluation every {args.eval_every} steps)"
-        )
-        print(f"{'training sim':<12}{'wall s':>9}{'env steps':>11}{'best success':>14}")
-        for k in sims:
-            rs = rows(outs[k])
-            best = max((r["success"] for r in rs), default=float("nan"))
-            if k in hit:
-                print(f"{k:<12}{hit[k]['wall_s']:>9.0f}{hit[k]['step']:>11}{best:>14.2f}")
-            else:
-                last = rs[-1] if rs else {"wall_s": float("nan"), "step": 0}
-                print(f"{k:<12}{'> ' + format(last['wall_s'], '.0f'):>9}{last['step']:>11}{best:>14.2f}  (not reached)")
+                rs = rows(outs[k])
+                best = max((r["success"] for r in rs), default=float("nan"))
+                if k in hit:
+                    print(f"{k:<12}{hit[k]['wall_s']:>9.0f}{hit[k]['step']:>11}{best:>14.2f}")
+                else:
+                    last = rs[-1] if rs else {"wall_s": float("nan"), "step": 0}
+                    print(
+                        f"{k:<12}{'> ' + format(last['wall_s'], '.0f'):>9}{last['step']:>11}{best:>14.2f}"
+                        "  (not reached)"
+                    )
 
 
 if __name__ == "__main__":

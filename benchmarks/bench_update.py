@@ -13,6 +13,7 @@ import statistics
 import time
 
 import torch
+from results import recorded
 
 import robots
 from agents import TD3, NetConfig, TD3Config, TwinCritic, make_actor
@@ -45,41 +46,44 @@ def main() -> None:
     ap.add_argument("--robot", default="iiwa")
     ap.add_argument("--actors", nargs="+", default=list(ACTORS), choices=list(ACTORS))
     ap.add_argument("--compile", action="store_true", help="also time torch.compile'd networks (side by side)")
+    ap.add_argument("--record", action="store_true", help="also write the table into RESULTS.md")
     args = ap.parse_args()
-    spec = robots.get(args.robot)
-    prior = build_prior(extract_chain(spec.urdf, ee=spec.ee, base=spec.base), "urdf", 1.5, spec.workspace_scale)
-    n, b, dev = prior.n, args.batch, args.device
-    layout = observation_layout(TaskConfig(), n)
-    print(f"robot {args.robot} (N = {n}), batch {b}, device {dev}, torch threads {torch.get_num_threads()}")
-    head = f"{'actor':<12}{'actor params':>14}{'critic ms':>11}{'actor ms':>10}"
-    if args.compile:
-        head += f"{'critic ms (compiled)':>22}{'actor ms (compiled)':>21}{'compile s':>11}"
-    print(head)
-    for kind in args.actors:
-        torch.manual_seed(0)
-        actor = make_actor(kind, prior, NetConfig(), 1.5, layout)
-        agent = TD3(actor, TwinCritic(layout.dim, n), 1.5, TD3Config(), dev)
-        batch = (
-            torch.randn(b, layout.dim, device=dev),
-            torch.rand(b, n, device=dev) * 3 - 1.5,
-            torch.rand(b, device=dev),
-            torch.randn(b, layout.dim, device=dev),
-            torch.zeros(b, device=dev),
-        )
-        critic_ms = timed(lambda ag=agent, bt=batch: ag.update_critic(bt), args.iters, args.repeats, dev)
-        actor_ms = timed(lambda ag=agent, bt=batch: ag.update_actor(bt[0]), args.iters, args.repeats, dev)
-        params = sum(p.numel() for p in agent.actor.parameters())
-        line = f"{kind:<12}{params:>14,}{critic_ms:>11.1f}{actor_ms:>10.1f}"
+    block = "bench_update_compile" if args.compile else "bench_update"
+    with recorded(block, args.record):
+        spec = robots.get(args.robot)
+        prior = build_prior(extract_chain(spec.urdf, ee=spec.ee, base=spec.base), "urdf", 1.5, spec.workspace_scale)
+        n, b, dev = prior.n, args.batch, args.device
+        layout = observation_layout(TaskConfig(), n)
+        print(f"robot {args.robot} (N = {n}), batch {b}, device {dev}, torch threads {torch.get_num_threads()}")
+        head = f"{'actor':<12}{'actor params':>14}{'critic ms':>11}{'actor ms':>10}"
         if args.compile:
-            t0 = time.perf_counter()
-            agent.compile()
-            agent.update_critic(batch)
-            agent.update_actor(batch[0])
-            compile_s = time.perf_counter() - t0
-            c_ms = timed(lambda ag=agent, bt=batch: ag.update_critic(bt), args.iters, args.repeats, dev)
-            a_ms = timed(lambda ag=agent, bt=batch: ag.update_actor(bt[0]), args.iters, args.repeats, dev)
-            line += f"{c_ms:>22.1f}{a_ms:>21.1f}{compile_s:>11.0f}"
-        print(line)
+            head += f"{'critic ms (compiled)':>22}{'actor ms (compiled)':>21}{'compile s':>11}"
+        print(head)
+        for kind in args.actors:
+            torch.manual_seed(0)
+            actor = make_actor(kind, prior, NetConfig(), 1.5, layout)
+            agent = TD3(actor, TwinCritic(layout.dim, n), 1.5, TD3Config(), dev)
+            batch = (
+                torch.randn(b, layout.dim, device=dev),
+                torch.rand(b, n, device=dev) * 3 - 1.5,
+                torch.rand(b, device=dev),
+                torch.randn(b, layout.dim, device=dev),
+                torch.zeros(b, device=dev),
+            )
+            critic_ms = timed(lambda ag=agent, bt=batch: ag.update_critic(bt), args.iters, args.repeats, dev)
+            actor_ms = timed(lambda ag=agent, bt=batch: ag.update_actor(bt[0]), args.iters, args.repeats, dev)
+            params = sum(p.numel() for p in agent.actor.parameters())
+            line = f"{kind:<12}{params:>14,}{critic_ms:>11.1f}{actor_ms:>10.1f}"
+            if args.compile:
+                t0 = time.perf_counter()
+                agent.compile()
+                agent.update_critic(batch)
+                agent.update_actor(batch[0])
+                compile_s = time.perf_counter() - t0
+                c_ms = timed(lambda ag=agent, bt=batch: ag.update_critic(bt), args.iters, args.repeats, dev)
+                a_ms = timed(lambda ag=agent, bt=batch: ag.update_actor(bt[0]), args.iters, args.repeats, dev)
+                line += f"{c_ms:>22.1f}{a_ms:>21.1f}{compile_s:>11.0f}"
+            print(line)
 
 
 if __name__ == "__main__":
