@@ -57,3 +57,22 @@ class DLSController:
         return np.clip(qd, -self.a_max, self.a_max).astype(np.float32)
 
     __call__ = act
+
+
+class GreedyController(DLSController):
+    """The same damped least squares, aimed straight at the goal: q̇ = J⁺_λ K (g − p_ee), clipped.
+
+    Not a tracker: it rushes to the target and ignores the timed reference line. It is the
+    controller a reward that pays for reaching the goal early favours (compare with DLS).
+    """
+
+    name = "greedy"
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        get = self.layout.get
+        q, p, g = (np.asarray(get(obs, f), dtype=float) for f in ("q", "p_ee", "goal"))
+        J = self.kin.jacobian(q)
+        qd = J.T @ np.linalg.solve(J @ J.T + self.damping**2 * np.eye(3), self.gain * (g - p))
+        return np.clip(qd, -self.a_max, self.a_max).astype(np.float32)
+
+    __call__ = act

@@ -85,6 +85,7 @@ class KinematicTrackingVectorEnv(VectorEnv):
         self.q, self.qd = torch.zeros(E, self.n, **t), torch.zeros(E, self.n, **t)
         self.p, self.goal, self.p0 = torch.zeros(E, 3, **t), torch.zeros(E, 3, **t), torch.zeros(E, 3, **t)
         self.t = torch.zeros(E, dtype=torch.long, device=self.device)
+        self.a_prev = torch.zeros(E, self.n, **t)
         self.needs_reset = torch.zeros(E, dtype=torch.bool, device=self.device)
         self.gen = torch.Generator(device=self.device)
         self.gen.manual_seed(0)
@@ -123,10 +124,11 @@ class KinematicTrackingVectorEnv(VectorEnv):
         self.p[idx] = self.fk(self.q[idx])
         self.p0[idx] = self.p[idx]
         self.t[idx] = 0
+        self.a_prev[idx] = 0.0
         self.needs_reset[idx] = False
 
     def obs(self) -> torch.Tensor:
-        return T.observe(self.cfg, T.Snapshot(self.q, self.qd, self.p, self.goal, self.p0, self.t))
+        return T.observe(self.cfg, T.Snapshot(self.q, self.qd, self.p, self.goal, self.p0, self.t, self.a_prev))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
@@ -139,15 +141,15 @@ class KinematicTrackingVectorEnv(VectorEnv):
         t = self.t if t is None else t
         return T.reference_point(self.p0, self.goal, t.to(self.dtype)[:, None], self.cfg.reference_horizon)
 
-    def _transition_eager(self, q: torch.Tensor, a: torch.Tensor, t: torch.Tensor):
+    def _transition_eager(self, q: torch.Tensor, a: torch.Tensor, t: torch.Tensor, a_prev: torch.Tensor):
         """One control step of every env, a pure function of tensors (what ``compile`` compiles)."""
         a = a.clamp(-self.a_max, self.a_max)
         dt = self.cfg.control_dt
         q_new = torch.maximum(torch.minimum(q + a * dt, self.upper), self.lower)
         p, t = self.fk(q_new), t + 1
         p_ref = self.reference(t)
-        reward, parts = T.reward(self.cfg, p, p_ref, self.goal)
-        return q_new, (q_new - q) / dt, p, t, p_ref, reward, parts["distance"]
+        reward, parts = T.reward(self.cfg, p, p_ref, self.goal, a, a_prev, self.a_max)
+        return q_new, (q_new - q) / dt, p, t, p_ref, reward, parts["distance"], a
 
     def step(self, actions):
         a = torch.as_tensor(actions, device=self.device, dtype=self.dtype)
@@ -156,7 +158,8 @@ class KinematicTrackingVectorEnv(VectorEnv):
         if not torch.isfinite(a).all():
             raise ValueError("actions hold NaN or inf")
         done_before = self.needs_reset.clone()
-        self.q, self.qd, self.p, self.t, p_ref, reward, d = self._transition(self.q, a, self.t)
+        out = self._transition(self.q, a, self.t, self.a_prev)
+        self.q, self.qd, self.p, self.t, p_ref, reward, d, self.a_prev = out
         success, terminated, truncated = T.episode_end(self.cfg, d, self.t)
         info = {"p_ref": p_ref, "distance": d, "is_success": success}
         # next-step autoreset: envs that ended on the previous step start over now
@@ -167,10 +170,10 @@ class KinematicTrackingVectorEnv(VectorEnv):
         return self.obs(), reward.float(), terminated, truncated, info
 
     def state_dict(self) -> dict:
-        keys = ("q", "qd", "p", "goal", "p0", "t", "needs_reset")
+        keys = ("q", "qd", "p", "goal", "p0", "t", "a_prev", "needs_reset")
         return {k: getattr(self, k).cpu().clone() for k in keys} | {"gen": self.gen.get_state()}
 
     def load_state_dict(self, d: dict) -> None:
-        for k in ("q", "qd", "p", "goal", "p0", "t", "needs_reset"):
+        for k in ("q", "qd", "p", "goal", "p0", "t", "a_prev", "needs_reset"):
             setattr(self, k, d[k].to(self.device))
         self.gen.set_state(d["gen"])

@@ -5,8 +5,11 @@ these functions; each function works on numpy arrays and torch tensors alike (it
 namespace from its inputs), so the task cannot drift between them. A simulator's job is only to
 produce the next (q, q̇, p_ee); everything the learner sees or is paid for is decided here.
 
-Task variants are values of one type, :class:`TaskConfig`, selected by ``variant`` and recorded
-in every run's ``config.json``. ``"paper"`` is the paper's task (method §6).
+Task variants are values of one type, :class:`TaskConfig`, recorded in every run's ``config.json``:
+``variant`` picks the observation fields, the weights pick the reward. ``"paper"`` is the paper's
+task verbatim; ``"tracking"`` makes tracking the objective (method §6): its observation adds the
+phase, the next reference point relative to the end-effector and the previous action (so following
+a timed line is Markov), and its reward pays time-aligned tracking and action continuity only.
 
 To add an observation field: one :data:`FIELDS` entry (size, unit, meaning, how to compute it from
 a :class:`Snapshot`) and its name in :data:`VARIANT_FIELDS`. To add a reward term: one line in
@@ -42,8 +45,11 @@ class TaskConfig:
     w_goal: float = 0.3
     w_track: float = 0.4
     w_success: float = 0.3
+    w_track_lin: float = 0.0  # tracking variant: linear tracking penalty r_track_lin = −e / track_lin_scale
+    w_smooth: float = 0.0  # tracking variant: action continuity r_smooth = −||a − a_prev||² / (N a_max²)
     goal_exp_scale: float = 10.0  # r_goal = −tanh(d) + exp(−10 d)
-    track_exp_scale: float = 5.0  # r_track = exp(−5 ||p_ee − p_ref||)
+    track_exp_scale: float = 5.0  # r_track = exp(−5 e), e = ||p_ee − p_ref||
+    track_lin_scale: float = 0.1  # m
     default_force: float = 150.0  # N·m when the URDF gives no effort
     gravity: float = -9.81
     init_noise_std: float = 0.0  # σ_q of the initial joint perturbation (stability study), rad
@@ -85,6 +91,7 @@ class Snapshot(NamedTuple):
     goal: Any  # target position, m
     p0: Any  # end-effector position at the episode start, m
     t: Any  # control steps taken in this episode (int or (E,) tensor)
+    a_prev: Any = None  # the last applied (clipped) action, rad/s; zeros after a reset
 
 
 def column(x, like):
@@ -109,11 +116,42 @@ FIELDS: dict[str, FieldDef] = {
     ),
     "p_ee": FieldDef(lambda n: 3, "m", "end-effector position in the base frame", lambda s, c: s.p_ee),
     "goal": FieldDef(lambda n: 3, "m", "target position g in the base frame", lambda s, c: s.goal),
+    "phase": FieldDef(lambda n: 1, "1", "episode phase t / T (T = reference horizon)", lambda s, c: _phase(s, c)),
+    "ref_err": FieldDef(
+        lambda n: 3,
+        "cm",
+        "p_ref(t+1) − p_ee: the point the next reward measures, from the end-effector",
+        lambda s, c: 100.0 * (_next_reference(s, c) - s.p_ee),
+    ),
+    "a_prev": FieldDef(lambda n: n, "rad/s", "the previous (applied) action", lambda s, c: s.a_prev),
 }
 
-VARIANT_FIELDS: dict[str, tuple[str, ...]] = {"paper": ("q", "qd", "p_ee", "goal")}
+VARIANT_FIELDS: dict[str, tuple[str, ...]] = {
+    "paper": ("q", "qd", "p_ee", "goal"),
+    "tracking": ("q", "qd", "p_ee", "goal", "phase", "ref_err", "a_prev"),
+}
 
-TASKS = {"paper": TaskConfig()}
+TASKS = {
+    "paper": TaskConfig(),
+    # a DLS tracker scores ≈ +190 per episode here, a greedy goal-seeker < 0 (tests/test_tracking_task.py)
+    "tracking": TaskConfig(
+        variant="tracking",
+        w_goal=0.0,
+        w_success=0.0,
+        w_track=1.0,
+        track_exp_scale=50.0,
+        w_track_lin=1.0,
+        w_smooth=0.1,
+    ),
+}
+
+
+def _phase(s: Snapshot, c: TaskConfig):
+    return column(s.t / c.reference_horizon, s.p_ee)
+
+
+def _next_reference(s: Snapshot, c: TaskConfig):
+    return reference_point(s.p0, s.goal, column(s.t + 1, s.p_ee), c.reference_horizon)
 
 
 def make_task(name: str = "paper", **overrides) -> TaskConfig:
@@ -153,22 +191,44 @@ def reference_point(p0, goal, t, horizon: int):
     return p0 + frac * (goal - p0)
 
 
-def reward_terms(cfg: TaskConfig, p_ee, p_ref, goal) -> dict[str, Any]:
-    """The reward's named terms and the goal distance d (method §6), per arm."""
-    xp = _xp(p_ee)
-    d = _norm(p_ee - goal)
-    return {
-        "distance": d,
-        "r_goal": -xp.tanh(d) + xp.exp(-cfg.goal_exp_scale * d),
-        "r_track": xp.exp(-cfg.track_exp_scale * _norm(p_ee - p_ref)),
-        "r_success": (d < cfg.success_threshold) * 1.0,
-    }
+class StepView(NamedTuple):
+    """What the reward terms read, per arm: positions (m), tracking error e and goal distance d (m),
+    the applied action and the previous one (rad/s)."""
+
+    p_ee: Any
+    p_ref: Any
+    goal: Any
+    d: Any
+    e: Any
+    a: Any
+    a_prev: Any
+    a_max: float
 
 
-def reward(cfg: TaskConfig, p_ee, p_ref, goal) -> tuple[Any, dict[str, Any]]:
-    """r = w_goal r_goal + w_track r_track + w_success r_success, and its terms."""
-    parts = reward_terms(cfg, p_ee, p_ref, goal)
-    r = cfg.w_goal * parts["r_goal"] + cfg.w_track * parts["r_track"] + cfg.w_success * parts["r_success"]
+def _smoothness(x: StepView):
+    da = x.a - x.a_prev
+    return -(da * da).mean(-1) / x.a_max**2
+
+
+# name → (weight field of TaskConfig, term); a term is computed only when its weight is non-zero
+REWARD_TERMS: dict[str, tuple[str, Callable[[StepView, TaskConfig], Any]]] = {
+    "r_goal": ("w_goal", lambda x, c: -_xp(x.d).tanh(x.d) + _xp(x.d).exp(-c.goal_exp_scale * x.d)),
+    "r_track": ("w_track", lambda x, c: _xp(x.e).exp(-c.track_exp_scale * x.e)),
+    "r_track_lin": ("w_track_lin", lambda x, c: -x.e / c.track_lin_scale),
+    "r_success": ("w_success", lambda x, c: (x.d < c.success_threshold) * 1.0),
+    "r_smooth": ("w_smooth", lambda x, c: _smoothness(x)),
+}
+
+
+def reward(cfg: TaskConfig, p_ee, p_ref, goal, a=None, a_prev=None, a_max: float = 1.0) -> tuple[Any, dict]:
+    """r = Σ_k w_k r_k over :data:`REWARD_TERMS` (method §6), per arm, and its terms (+ ``distance``)."""
+    x = StepView(p_ee, p_ref, goal, _norm(p_ee - goal), _norm(p_ee - p_ref), a, a_prev, a_max)
+    parts, r = {"distance": x.d}, 0.0
+    for name, (weight, term) in REWARD_TERMS.items():
+        w = getattr(cfg, weight)
+        if w:
+            parts[name] = term(x, cfg)
+            r = r + w * parts[name]
     return r, parts
 
 

@@ -68,6 +68,7 @@ class TrackingEnv(gym.Env):
         self.t = 0
         self.goal = np.zeros(3)
         self.p0 = np.zeros(3)
+        self.a_prev = np.zeros(self.n)
 
     # --- simulator -------------------------------------------------------------------------
     def _connect(self) -> None:
@@ -95,7 +96,7 @@ class TrackingEnv(gym.Env):
         return q, qd, p
 
     def _obs(self, q, qd, p) -> np.ndarray:
-        return T.observe(self.cfg, T.Snapshot(q, qd, p, self.goal, self.p0, self.t))
+        return T.observe(self.cfg, T.Snapshot(q, qd, p, self.goal, self.p0, self.t, self.a_prev))
 
     # --- targets ---------------------------------------------------------------------------
     def _sample_target(self, rng: np.random.Generator) -> np.ndarray:
@@ -131,6 +132,7 @@ class TrackingEnv(gym.Env):
             self.body, self.joint_ids, pybullet.VELOCITY_CONTROL, targetVelocities=[0.0] * self.n, forces=self.forces
         )
         self.t = 0
+        self.a_prev = np.zeros(self.n)
         q, qd, p = self._read()
         self.p0 = p.copy()
         info = {"p_ref": p.copy(), "distance": float(np.linalg.norm(p - self.goal)), "is_success": False}
@@ -152,7 +154,8 @@ class TrackingEnv(gym.Env):
         self.t += 1
         q, qd, p = self._read()
         p_ref = T.reference_point(self.p0, self.goal, self.t, self.cfg.reference_horizon)
-        reward, parts = T.reward(self.cfg, p, p_ref, self.goal)
+        reward, parts = T.reward(self.cfg, p, p_ref, self.goal, a, self.a_prev, self.a_max)
+        self.a_prev = a
         success, terminated, truncated = T.episode_end(self.cfg, parts["distance"], self.t)
         info = {"p_ref": p_ref, "distance": float(parts["distance"]), "is_success": bool(success), "t": self.t}
         return self._obs(q, qd, p), float(reward), bool(terminated), bool(truncated), info

@@ -28,9 +28,14 @@ class NodeFeatureEncoder(nn.Module):
 
     x̃_i = [q_i, q̇_i / v_max, (Σ_{k≤i} q_k) / (N·3), ρ / ρ_max, ĝ_x, ĝ_y] with v = g − p_ee,
     ρ = ||v||, ĝ = v / max(ρ, ε); then the learnable identity e_i ∈ R is appended.
+
+    Optional fields, used when the layout has them (the ``tracking`` task): ``a_prev`` adds
+    a_prev,i / v_max to joint i; ``ref_err`` (cm) adds its three components / 5 (so a 5 cm lag is 1)
+    and ``phase`` adds t/T, both shared by every joint like ρ and ĝ.
     """
 
-    raw_dim = 6
+    base_dim = 6
+    REF_ERR_SCALE = 5.0  # cm
 
     def __init__(self, prior: StructuralPrior, layout: ObsLayout, identity_dim: int = 1):
         super().__init__()
@@ -44,6 +49,8 @@ class NodeFeatureEncoder(nn.Module):
         self.workspace_scale = float(prior.workspace_scale)
         self.cum_scale = float(prior.n * prior.cumulative_angle_scale)
         self.identity = nn.Parameter(torch.randn(prior.n, identity_dim) * 0.1)
+        self.extras = tuple(f for f in ("a_prev", "ref_err", "phase") if f in layout)
+        self.raw_dim = self.base_dim + sum({"a_prev": 1, "ref_err": 3, "phase": 1}[f] for f in self.extras)
         self.out_dim = self.raw_dim + identity_dim
 
     def raw(self, s: torch.Tensor) -> torch.Tensor:
@@ -52,9 +59,16 @@ class NodeFeatureEncoder(nn.Module):
         v = get(s, "goal") - get(s, "p_ee")
         rho = v.norm(dim=-1, keepdim=True)
         g_hat = v / rho.clamp_min(EPS)
-        per_state = torch.cat([rho / self.workspace_scale, g_hat[:, :2]], dim=-1)  # (B, 3)
-        per_joint = torch.stack([q, qd / self.velocity_bound, q.cumsum(-1) / self.cum_scale], dim=-1)
-        return torch.cat([per_joint, per_state[:, None, :].expand(-1, n, -1)], dim=-1)
+        per_state = [rho / self.workspace_scale, g_hat[:, :2]]  # (B, 3)
+        per_joint = [q, qd / self.velocity_bound, q.cumsum(-1) / self.cum_scale]
+        if "a_prev" in self.extras:
+            per_joint.append(get(s, "a_prev") / self.velocity_bound)
+        if "ref_err" in self.extras:
+            per_state.append(get(s, "ref_err") / self.REF_ERR_SCALE)
+        if "phase" in self.extras:
+            per_state.append(get(s, "phase"))
+        per_state = torch.cat(per_state, dim=-1)
+        return torch.cat([torch.stack(per_joint, dim=-1), per_state[:, None, :].expand(-1, n, -1)], dim=-1)
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
         x = self.raw(s)

@@ -12,9 +12,10 @@ import pytest
 
 import robots
 from robots import RobotSpec, derive_spec, resolve
-from robots.auto import HOME_SIGMA_MIN, _Kin, sample_workspace, task_dim
+from robots.auto import HOME_SIGMA_MIN, sample_workspace, task_dim
 from structprior.chain import extract_chain
 from structprior.errors import StructPriorError
+from structprior.kinematics import PinocchioArm
 from structprior.prior import chain_reach
 from tests.conftest import urdf_text
 
@@ -43,7 +44,7 @@ def iiwa() -> RobotSpec:
 
 def _kin(spec: RobotSpec):
     chain = extract_chain(spec.urdf, ee=spec.ee, base=spec.base)
-    return chain, _Kin(spec.urdf, chain)
+    return chain, PinocchioArm(spec.urdf, chain)
 
 
 def _box_share(spec: RobotSpec, points: np.ndarray) -> float:
