@@ -3,7 +3,11 @@
     .venv/bin/python benchmarks/bench_update.py [--batch 512] [--repeats 7] [--iters 10] [--device cpu]
 
 Each figure is the median over ``repeats`` timings of ``iters`` updates on a random batch (the
-critic update includes the TD3 target: target actor forward and target critics).
+critic update includes the TD3 target: target actor forward and target critics). The actor
+update's floating-point work is counted with ``torch.utils.flop_counter`` (matmuls, convolutions
+and attention: the kernels that carry the FLOPs) and divided by its time; "peak" is a large fp32
+matmul timed in the same process with the same thread count, so "% peak" is what fraction of the
+machine's matmul rate the update reaches.
 """
 
 from __future__ import annotations
@@ -37,6 +41,21 @@ def timed(fn, iters: int, repeats: int, device: str) -> float:
     return statistics.median(out)
 
 
+def matmul_peak(device: str, n: int = 2048, iters: int = 10) -> float:
+    """GFLOP/s of an n×n fp32 matmul (2n³ FLOPs), median of 5 timings."""
+    a, b = torch.randn(n, n, device=device), torch.randn(n, n, device=device)
+    ms = timed(lambda: a @ b, iters, 5, device)
+    return 2 * n**3 / (ms / 1000) / 1e9
+
+
+def actor_update_flops(agent: TD3, s: torch.Tensor) -> float:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        agent.update_actor(s)
+    return float(counter.get_total_flops())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--batch", type=int, default=512)
@@ -55,7 +74,10 @@ def main() -> None:
         n, b, dev = prior.n, args.batch, args.device
         layout = observation_layout(TaskConfig(), n)
         print(f"robot {args.robot} (N = {n}), batch {b}, device {dev}, torch threads {torch.get_num_threads()}")
+        peak = matmul_peak(dev)
+        print(f"fp32 matmul peak (2048², this process): {peak:.0f} GFLOP/s")
         head = f"{'actor':<12}{'actor params':>14}{'critic ms':>11}{'actor ms':>10}"
+        head += f"{'actor GFLOP':>13}{'GFLOP/s':>9}{'% peak':>8}"
         if args.compile:
             head += f"{'critic ms (compiled)':>22}{'actor ms (compiled)':>21}{'compile s':>11}"
         print(head)
@@ -73,7 +95,10 @@ def main() -> None:
             critic_ms = timed(lambda ag=agent, bt=batch: ag.update_critic(bt), args.iters, args.repeats, dev)
             actor_ms = timed(lambda ag=agent, bt=batch: ag.update_actor(bt[0]), args.iters, args.repeats, dev)
             params = sum(p.numel() for p in agent.actor.parameters())
+            gflop = actor_update_flops(agent, batch[0]) / 1e9
+            rate = gflop / (actor_ms / 1000)
             line = f"{kind:<12}{params:>14,}{critic_ms:>11.1f}{actor_ms:>10.1f}"
+            line += f"{gflop:>13.3f}{rate:>9.1f}{100 * rate / peak:>7.0f}%"
             if args.compile:
                 t0 = time.perf_counter()
                 agent.compile()
