@@ -214,7 +214,8 @@ def get(name: str) -> RobotSpec:
     return factory()
 
 
-from robots.auto import check_spec, derive_spec, resolve  # noqa: E402  (auto needs RobotSpec defined first)
+# auto needs RobotSpec defined first
+from robots.auto import check_spec, derive_spec, find_package_dirs, registered_for, resolve  # noqa: E402
 
 __all__ = [
     "HERE",
@@ -225,7 +226,9 @@ __all__ = [
     "coerce_field",
     "derive_spec",
     "example_robot_data_share",
+    "find_package_dirs",
     "get",
     "names",
+    "registered_for",
     "resolve",
 ]

@@ -252,12 +252,12 @@ def resolve(name_or_path: str | Path, **overrides) -> RobotSpec:
         return _apply(robots.get(key), overrides)
     path = Path(key)
     if path.is_file():
-        spec = _registered_for(path)
+        spec = registered_for(path)
         return derive_spec(path, **overrides) if spec is None else _apply(spec, overrides)
     raise StructPriorError(f"'{key}' is neither a URDF file nor a known robot ({', '.join(robots.names())})")
 
 
-def _registered_for(path: Path) -> RobotSpec | None:
+def registered_for(path: Path) -> RobotSpec | None:
     """The registered spec whose URDF is ``path`` (after resolving links), if any."""
     for n in robots.names():
         try:

@@ -13,7 +13,10 @@ from structprior.prior import StructuralPrior, build_prior
 
 
 def resolve_robot(name_or_path: str) -> tuple[robots.RobotSpec | None, Path]:
-    """A registry name → (spec, its URDF); a path → (the spec whose URDF it is, or None; the path)."""
+    """A registry name → (spec, its URDF); a path → (the spec whose URDF it is, or None; the path).
+
+    Unlike ``robots.resolve`` this derives no task spec: building a prior needs only the chain.
+    """
     if name_or_path in robots.names():
         spec = robots.get(name_or_path)
         return spec, spec.urdf
@@ -22,11 +25,7 @@ def resolve_robot(name_or_path: str) -> tuple[robots.RobotSpec | None, Path]:
         raise StructPriorError(
             f"'{name_or_path}' is neither a URDF file nor a known robot ({', '.join(robots.names())})"
         )
-    for n in robots.names():
-        spec = robots.get(n)
-        if path.exists() and path.resolve() == spec.urdf.resolve():
-            return spec, path
-    return None, path
+    return (robots.registered_for(path) if path.is_file() else None), path
 
 
 def chain_and_prior(

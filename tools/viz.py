@@ -107,7 +107,7 @@ def log_prior_recording(prior: StructuralPrior, path: str | Path) -> None:
     urdf = Path(prior.source.get("urdf", ""))
     if urdf.is_file():
         spec, _ = resolve_robot(str(urdf))  # the registry's spec when the URDF is a registered robot's
-        log_urdf(rec, urdf, spec.package_dirs if spec else (urdf.parent,))
+        log_urdf(rec, urdf, spec.package_dirs if spec else robots.find_package_dirs(urdf))
     rec.flush()
     del rec
 
