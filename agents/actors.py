@@ -32,17 +32,29 @@ def sinusoidal_encoding(n: int, d: int) -> torch.Tensor:
     return pe
 
 
-class ReadoutHead(nn.Module):
-    """[mean_i f_i ‖ max_i f_i] → 256 (ELU) → N, then a_max · tanh (method §4)."""
+class BoundedActor(nn.Module):
+    """a = a_max · tanh(u), u = ``preact(s)`` ∈ ℝ^N. TD3 reads u too: its regulariser acts on u,
+    where a saturated output still has a gradient (method §5)."""
 
-    def __init__(self, d: int, hidden: int, n: int, a_max: float):
+    a_max: float
+
+    def preact(self, s: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        return self.a_max * torch.tanh(self.preact(s))
+
+
+class ReadoutHead(nn.Module):
+    """[mean_i f_i ‖ max_i f_i] → 256 (ELU) → N pre-activations u (method §4; the actor squashes)."""
+
+    def __init__(self, d: int, hidden: int, n: int):
         super().__init__()
         self.mlp = nn.Sequential(nn.Linear(2 * d, hidden), nn.ELU(), nn.Linear(hidden, n))
-        self.a_max = a_max
 
     def forward(self, f: torch.Tensor) -> torch.Tensor:
         pooled = torch.cat([f.mean(dim=1), f.amax(dim=1)], dim=-1)
-        return self.a_max * torch.tanh(self.mlp(pooled))
+        return self.mlp(pooled)
 
 
 class GatedGraphLayer(nn.Module):
@@ -116,7 +128,7 @@ class EncoderLayer(nn.Module):
         return torch.softmax(logits if bias is None else logits + bias, dim=-1)
 
 
-class MLPActor(nn.Module):
+class MLPActor(BoundedActor):
     kind = "mlp"
 
     def __init__(self, prior: StructuralPrior, net: NetConfig, a_max: float, layout: ObsLayout):
@@ -125,24 +137,25 @@ class MLPActor(nn.Module):
         self.body = nn.Sequential(nn.Linear(layout.dim, h), nn.ReLU(), nn.Linear(h, h), nn.ReLU(), nn.Linear(h, n))
         self.a_max = a_max
 
-    def forward(self, s: torch.Tensor) -> torch.Tensor:
-        return self.a_max * torch.tanh(self.body(s))
+    def preact(self, s: torch.Tensor) -> torch.Tensor:
+        return self.body(s)
 
 
-class GNNActor(nn.Module):
+class GNNActor(BoundedActor):
     kind = "gnn"
 
     def __init__(self, prior: StructuralPrior, net: NetConfig, a_max: float, layout: ObsLayout):
         super().__init__()
         self.features = NodeFeatureEncoder(prior, layout)
         self.graph = GraphEncoder(prior, self.features.out_dim, net.gnn_hidden, net.gnn_layers)
-        self.head = ReadoutHead(net.gnn_hidden, net.head_hidden, prior.n, a_max)
+        self.head = ReadoutHead(net.gnn_hidden, net.head_hidden, prior.n)
+        self.a_max = a_max
 
-    def forward(self, s: torch.Tensor) -> torch.Tensor:
+    def preact(self, s: torch.Tensor) -> torch.Tensor:
         return self.head(self.graph(self.features(s)))
 
 
-class TransformerActor(nn.Module):
+class TransformerActor(BoundedActor):
     """Unbiased Pre-LN Transformer over joint tokens."""
 
     kind = "transformer"
@@ -154,16 +167,17 @@ class TransformerActor(nn.Module):
         self.register_buffer("pe", sinusoidal_encoding(prior.n, net.d_model))
         self.layers = nn.ModuleList(EncoderLayer(net.d_model, net.heads, net.ff_dim) for _ in range(net.layers))
         self.norm = nn.LayerNorm(net.d_model)
-        self.head = ReadoutHead(net.d_model, net.head_hidden, prior.n, a_max)
+        self.head = ReadoutHead(net.d_model, net.head_hidden, prior.n)
+        self.a_max = a_max
 
-    def forward(self, s: torch.Tensor) -> torch.Tensor:
+    def preact(self, s: torch.Tensor) -> torch.Tensor:
         x = self.embed(self.features(s)) + self.pe
         for layer in self.layers:
             x = layer(x)
         return self.head(self.norm(x))
 
 
-class GTActor(nn.Module):
+class GTActor(BoundedActor):
     """GT-TD3's actor (method §4): GNN stage, structurally biased Transformer, gated fusion."""
 
     kind = "gt"
@@ -182,7 +196,8 @@ class GTActor(nn.Module):
         self.local = nn.Linear(net.gnn_hidden, d)  # g_i = Linear(h_i)
         self.gate = nn.Linear(2 * d, d)  # β_i = σ(W_c [g_i ‖ t_i] + b_c)
         self.fuse_norm = nn.LayerNorm(d)
-        self.head = ReadoutHead(d, net.head_hidden, prior.n, a_max)
+        self.head = ReadoutHead(d, net.head_hidden, prior.n)
+        self.a_max = a_max
 
     def encode(self, s: torch.Tensor, return_attention: bool = False):
         h = self.graph(self.features(s))
@@ -199,7 +214,7 @@ class GTActor(nn.Module):
         f = self.fuse_norm(beta * g + (1 - beta) * t)
         return (f, maps) if return_attention else f
 
-    def forward(self, s: torch.Tensor) -> torch.Tensor:
+    def preact(self, s: torch.Tensor) -> torch.Tensor:
         return self.head(self.encode(s))
 
     def structural_biases(self) -> torch.Tensor:

@@ -48,7 +48,8 @@ class TD3Config:
     exploration_noise: float = 0.1  # × a_max
     policy_noise: float = 0.2  # σ, × a_max
     noise_clip: float = 0.5  # c, × a_max
-    action_reg: float = 0.001  # λ
+    action_reg: float = 0.001  # λ, on (π/a_max)²
+    preact_reg: float = 0.0  # λ_u, on the pre-tanh output u² (ours; 0 = the paper's loss)
     grad_clip: float = 1.0
     train_every: int = 1  # env steps per update round (PyBullet)
     updates_per_round: int = 1  # updates per round; with the kinematic twin: per vector step

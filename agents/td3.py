@@ -3,7 +3,9 @@
     y   = r + γ (1 − terminated) min_k Q'_k(s', ã)
     ã   = clip(π'(s') + ε, −a_max, a_max),   ε = clip(N(0, (σ a_max)²), −c a_max, c a_max)
     L_Q = SmoothL1(Q_1(s, a), y) + SmoothL1(Q_2(s, a), y)
-    L_π = −Q_1(s, π(s)) + λ mean((π(s)/a_max)²)        every d critic updates
+    L_π = −Q_1(s, π(s)) + λ mean((π(s)/a_max)²) + λ_u mean(u(s)²)     every d critic updates
+          (π = a_max tanh(u); λ_u, ``preact_reg``, acts before the tanh, where a saturated
+          output still has a gradient: see method §5)
     θ' ← τ θ + (1 − τ) θ'                              critics after every critic update,
                                                         actor after every actor update
 A time-limit truncation is not terminal: the buffer stores only ``terminated`` and the target
@@ -37,8 +39,15 @@ class TD3:
         self.critic_updates = 0
 
     def compile(self) -> None:
-        """torch.compile the four networks in place (optional: see benchmarks/bench_update.py)."""
-        for net in (self.actor, self.actor_target, self.critic, self.critic_target):
+        """torch.compile the four networks in place (optional: see benchmarks/bench_update.py).
+
+        Actors compile their ``preact`` (which ``forward`` calls), so TD3 can read u compiled too."""
+        for net in (self.actor, self.actor_target):
+            if hasattr(net, "preact"):
+                net.preact = torch.compile(net.preact)
+            else:
+                net.compile()
+        for net in (self.critic, self.critic_target):
             net.compile()
 
     # --- the target (method §5) ---------------------------------------------------------------
@@ -76,9 +85,13 @@ class TD3:
         # the critic is a fixed function here: freezing it skips its weight gradients (~1/6 of the work)
         self.critic.requires_grad_(False)
         try:
-            pi = self.actor(s)
+            # a BoundedActor exposes u; any other module is taken as already bounded (no u term)
+            u = self.actor.preact(s) if hasattr(self.actor, "preact") else None
+            pi = self.actor(s) if u is None else self.a_max * torch.tanh(u)
             q_pi = self.critic.q1(s, pi)
             actor_loss = -q_pi.mean() + self.cfg.action_reg * ((pi / self.a_max) ** 2).mean()
+            if self.cfg.preact_reg and u is not None:
+                actor_loss = actor_loss + self.cfg.preact_reg * (u**2).mean()
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
         finally:
@@ -86,7 +99,10 @@ class TD3:
         nn.utils.clip_grad_norm_(self.actor_params, self.cfg.grad_clip)
         self.actor_opt.step()
         soft_update(self.actor_target_params, self.actor_params, self.cfg.tau)
-        return {"actor_loss": actor_loss.item()}
+        out = {"actor_loss": actor_loss.item()}
+        if u is not None:  # the collapse monitor: median |u| (saturation when it grows past ~3)
+            out["preact_abs"] = u.detach().abs().median().item()
+        return out
 
     # --- exploration: the behaviour policy is the agent's, not the collector's -------------------
     @torch.no_grad()
