@@ -3,7 +3,7 @@ curves against wall-clock, with the DLS line and (when present) SB3 TD3's runs o
 
     .venv/bin/python benchmarks/bench_actors.py --out runs/bench_actors [--jobs 2] [--record]
         [--actors mlp gnn transformer gt] [--tasks tracking paper] [--seeds 0 1 2] [--steps 20000]
-        [--sim kinematic] [--num-envs 16] [--sb3-steps 60000]
+        [--sim kinematic] [--num-envs 16] [--sb3-steps 30000 --sb3-seeds 0]
 
 Runs are ordinary ``train`` run directories (OUT/TASK_ACTOR_seedS), trained one torch thread each,
 ``--jobs`` at a time; a finished run is not trained again, so the command can be re-run to add
@@ -127,7 +127,7 @@ def summarise(args, out: Path, task: str, actors: list[str]) -> None:
           f"{'min to 90 %':>22}{'collapsed':>10}")  # fmt: skip
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
     for actor in actors:
-        runs = [out / f"{task}_{actor}_seed{s}" for s in args.seeds]
+        runs = [out / f"{task}_{actor}_seed{s}" for s in (args.sb3_seeds if actor == "sb3_td3" else args.seeds)]
         runs = [r for r in runs if rows(r)]
         if not runs:
             continue
@@ -178,6 +178,7 @@ def main() -> None:
     ap.add_argument("--eval-every", type=int, default=2_500)
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--sb3-steps", type=int, default=0, help="also train SB3 TD3 for this many steps (0: no)")
+    ap.add_argument("--sb3-seeds", nargs="+", type=int, default=[0])
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--summary-only", action="store_true")
     ap.add_argument("--record", action="store_true", help="also write the tables into RESULTS.md")
@@ -192,7 +193,7 @@ def main() -> None:
                 if not finished(run, args.steps):
                     jobs.append((run, train_cmd(args, task, actor, seed, run)))
             run = out / f"{task}_sb3_td3_seed{seed}"
-            if args.sb3_steps and not rows(run):
+            if args.sb3_steps and seed in args.sb3_seeds and not rows(run):
                 jobs.append((run, sb3_cmd(args, task, seed, run)))
     if not args.summary_only:
         run_queue(jobs, args.jobs)

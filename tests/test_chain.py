@@ -54,3 +54,24 @@ def test_mimic_joints_are_not_nodes():
 def test_default_ee_is_deepest_single_leaf():
     chain = extract_chain(robots.get("iiwa").urdf)
     assert chain.ee == "lbr_iiwa_link_7" and chain.base == "lbr_iiwa_link_0"
+
+
+def test_pinocchio_arm_takes_angles_for_continuous_joints(write_urdf):
+    """Pinocchio stores a continuous joint as (cos, sin); PinocchioArm still takes one angle per joint."""
+    import numpy as np
+    from conftest import urdf_text
+
+    from structprior.kinematics import PinocchioArm
+
+    joints = [
+        ("j1", "{t}", "base", "l1", "0 0 0.1"),
+        ("j2", "{t}", "l1", "l2", "0.3 0 0"),
+        ("tip", "fixed", "l2", "ee", "0.2 0 0"),
+    ]
+    arms = {}
+    for t in ("revolute", "continuous"):
+        path = write_urdf(urdf_text([(n, ty.format(t=t), p, c, xyz) for n, ty, p, c, xyz in joints]), f"{t}.urdf")
+        arms[t] = PinocchioArm(path, extract_chain(path))
+    q = np.array([0.7, -0.4])
+    assert np.allclose(arms["continuous"].fk(q), arms["revolute"].fk(q), atol=1e-12)
+    assert np.allclose(arms["continuous"].jacobian(q), arms["revolute"].jacobian(q), atol=1e-12)
