@@ -121,3 +121,51 @@ def test_twin_critic_is_two_independent_mlps():
     assert torch.allclose(critic.q1(s, a), q1, atol=1e-6) and not torch.allclose(q1, q2)
     (q1.sum()).backward()
     assert critic.weights[0].grad[1].abs().sum() == 0 and critic.weights[0].grad[0].abs().sum() > 0
+
+
+def _steps_to_turn(preact_reg: float) -> tuple[float, int]:
+    """An actor first pushed into saturation by a critic that pays for ever larger actions, then the
+    critic's preference flips: how many actor updates until 90 % of its actions follow?"""
+    import robots
+    from agents import NetConfig, make_actor
+    from envs.task import TaskConfig, observation_layout
+    from structprior import build_prior, extract_chain
+
+    class Outward(nn.Module):  # Q(s, a) = Σ_i c_i a_i: unbounded, like a critic extrapolating past its data
+        def __init__(self):
+            super().__init__()
+            self.c = nn.Parameter(torch.tensor([1.0, -1, 1, -1, 1, -1, 1]))
+
+        def q1(self, s, a):
+            return (a * self.c).sum(-1)
+
+        forward = q1
+
+    spec = robots.get("iiwa")
+    prior = build_prior(extract_chain(spec.urdf, ee=spec.ee, base=spec.base))
+    layout = observation_layout(TaskConfig(), 7)
+    torch.manual_seed(0)
+    actor = make_actor("mlp", prior, NetConfig(mlp_hidden=64), 1.5, layout)
+    agent = TD3(actor, Outward(), 1.5, TD3Config(actor_lr=1e-3, preact_reg=preact_reg))
+    s = torch.randn(64, layout.dim)
+    for _ in range(600):
+        u = agent.update_actor(s)["preact_abs"]
+    with torch.no_grad():
+        agent.critic.c.neg_()
+    for k in range(1, 2001):
+        agent.update_actor(s)
+        with torch.no_grad():
+            if ((agent.actor(s) * agent.critic.c) > 0).float().mean() > 0.9:
+                return u, k
+    return u, 2001
+
+
+def test_pre_tanh_regulariser_keeps_a_saturated_actor_able_to_turn():
+    """The collapse mechanism: through a saturated tanh the actor's gradient vanishes, yet Adam keeps
+    taking full-size steps in its direction, so u grows without bound and the policy can no longer
+    turn. The paper's penalty on a = a_max tanh(u) vanishes there too; one on u does not."""
+    from tools.config import PRESETS
+
+    u_plain, turn_plain = _steps_to_turn(0.0)
+    u_reg, turn_reg = _steps_to_turn(PRESETS["quick"].td3.preact_reg)
+    assert u_plain > 2 * u_reg and turn_plain > 5 * turn_reg  # measured: |u| 7.0 vs 3.2; 434 vs 37 updates

@@ -8,7 +8,9 @@ settings. Presets:
   on the iiwa, the paper's printed prior constants (prior preset ``paper``).
 - ``quick``: for a 2-core CPU — 60k steps, 2k warm-up, batch 128, lr 1e-3 (at 1e-5, 30k updates
   barely move the networks; 1e-3 beat 3e-4 in our MLP trials), τ = 0.005, one update per two
-  transitions; network sizes stay the paper's; prior from the URDF (prior preset ``urdf``).
+  transitions, and a penalty 10⁻² mean(u²) on the actor's pre-tanh output u (at lr 1e-3 the paper's
+  loss lets GT saturate for good; method §5); network sizes stay the paper's; prior from the URDF
+  (prior preset ``urdf``).
 
 ``prior = "auto"`` resolves, when a run is created, to ``paper`` for the paper preset on the iiwa
 (the only arm the paper's constants describe) and to ``urdf`` otherwise; config.json records the
@@ -83,6 +85,7 @@ PRESETS = {
             critic_lr=1e-3,
             tau=0.005,
             train_every=2,
+            preact_reg=1e-2,  # keeps a saturated actor able to turn (method §5): all four actors alike
         ),
     ),
 }
