@@ -9,8 +9,8 @@ settings. Presets:
 - ``quick``: for a 2-core CPU — 60k steps, 2k warm-up, batch 128, lr 1e-3 (at 1e-5, 30k updates
   barely move the networks; 1e-3 beat 3e-4 in our MLP trials), τ = 0.005, one update per two
   transitions, and a penalty 10⁻² mean(u²) on the actor's pre-tanh output u (at lr 1e-3 the paper's
-  loss can trap GT in one saturated action for every state; method §5); network sizes stay the paper's; prior from the URDF
-  (prior preset ``urdf``).
+  loss can trap GT in one saturated action for every state; method §5); network sizes stay the
+  paper's; prior from the URDF (prior preset ``urdf``).
 
 ``prior = "auto"`` resolves, when a run is created, to ``paper`` for the paper preset on the iiwa
 (the only arm the paper's constants describe) and to ``urdf`` otherwise; config.json records the

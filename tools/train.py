@@ -101,7 +101,8 @@ def new_run(args) -> tuple[RunConfig, Path]:
         if isinstance(exc, StructPriorError):
             raise
         raise StructPriorError(f"robot '{cfg.robot}' cannot become a task: {exc}") from None
-    run_dir = Path(args.out or f"runs/{cfg.robot_spec['name']}_{cfg.actor}_{cfg.preset}_seed{cfg.seed}")
+    task = "" if cfg.task.variant == "paper" else f"_{cfg.task.variant}"
+    run_dir = Path(args.out or f"runs/{cfg.robot_spec['name']}_{cfg.actor}_{cfg.preset}{task}_seed{cfg.seed}")
     if run_dir.exists() and any(run_dir.iterdir()):
         raise StructPriorError(f"run directory {run_dir} exists; continue it with --resume {run_dir} or pick --out")
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -141,7 +142,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--task", choices=list(TASKS), default=None, help="task variant (default: the preset's, paper)")
     p.add_argument("--steps", type=int, help="total environment steps")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", help="run directory (default runs/ROBOT_ACTOR_PRESET_seedS)")
+    p.add_argument("--out", help="run directory (default runs/ROBOT_ACTOR_PRESET[_TASK]_seedS)")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
     p.add_argument("--sim", choices=list(SIMS), default="pybullet", help="training simulator")
