@@ -198,7 +198,9 @@ def main() -> None:
     if not args.summary_only:
         run_queue(jobs, args.jobs)
     actors = [*args.actors, *(["sb3_td3"] if any(out.glob("*_sb3_td3_seed*")) else [])]
+    trained_by = [a for a in sys.argv if a not in ("--record", "--summary-only")]
     with recorded(f"bench_actors_{args.robot}", args.record):
+        print("runs trained by: .venv/bin/python " + " ".join(trained_by))
         print(f"{args.sim} training, E = {args.num_envs}, {args.steps} steps per run (SB3: PyBullet, its own loop), "
               f"preset quick, one torch thread per run, {args.jobs} runs at a time on this machine")  # fmt: skip
         for task in args.tasks:
