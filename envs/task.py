@@ -178,16 +178,25 @@ def observe(cfg: TaskConfig, snap: Snapshot):
 
 # --- reference, reward, episode end --------------------------------------------------------------
 def _xp(x):
-    return torch if isinstance(x, torch.Tensor) else np
+    """The math namespace of ``x``: torch for tensors, ``math`` for one arm's scalars (numpy's
+    scalar ufuncs cost ~1 µs each, which the PyBullet env would pay every step), else numpy."""
+    if isinstance(x, torch.Tensor):
+        return torch
+    return math if np.ndim(x) == 0 else np
 
 
 def _norm(x):
+    if isinstance(x, np.ndarray) and x.ndim == 1:  # one arm: a dot product, not a reduction kernel
+        return math.sqrt(float(x.dot(x)))
     return _xp(x).sqrt((x * x).sum(-1))
 
 
 def reference_point(p0, goal, t, horizon: int):
     """p_ref(t) = p_0 + min(t/T, 1)(g − p_0). ``t``: int, or a float tensor (E, 1) for E arms."""
-    frac = _xp(p0).clip(t / horizon, 0.0, 1.0)
+    if isinstance(t, torch.Tensor) or np.ndim(t) > 0:
+        frac = _xp(p0).clip(t / horizon, 0.0, 1.0)
+    else:  # one arm, an int step: plain floats (numpy's scalar clip costs microseconds per step)
+        frac = min(max(t / horizon, 0.0), 1.0)
     return p0 + frac * (goal - p0)
 
 
