@@ -17,7 +17,7 @@ Each benchmark owns one block of RESULTS.md::
 ``record(name, table)`` replaces everything between the two markers (text around them, such as
 the section heading and notes, is kept) or, when the markers are absent, appends a new section
 with a heading at the end of the file. The file is written atomically: a temporary file in the
-same folder, then ``os.replace``. Only the standard library is needed; torch is imported, if
+same folder, then ``os.replace`` (``structprior.files.atomic_write_text``). Torch is imported, if
 installed, to name its version and the GPU.
 
 From a benchmark run as ``python benchmarks/bench_x.py`` (``benchmarks/`` is then on
@@ -39,8 +39,9 @@ import platform
 import re
 import shlex
 import sys
-import tempfile
 from pathlib import Path
+
+from structprior.files import atomic_write_text
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "RESULTS.md"
@@ -157,27 +158,6 @@ def block(name: str, table: str, command: str | None = None, date: str | None = 
     )
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        try:
-            mode = path.stat().st_mode & 0o777
-        except FileNotFoundError:
-            umask = os.umask(0)
-            os.umask(umask)
-            mode = 0o666 & ~umask
-        os.chmod(tmp, mode)
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def record(name: str, table: str, command: str | None = None, path: str | Path = RESULTS) -> None:
     """Put ``table`` into the ``name`` block of ``path`` (RESULTS.md), with command, machine and date.
 
@@ -202,7 +182,7 @@ def record(name: str, table: str, command: str | None = None, path: str | Path =
         raise ValueError(
             f"{path}: expected one '{start}' followed by one '{end}', found {n_start} and {n_end}; fix the file by hand"
         )
-    _write_atomic(path, text)
+    atomic_write_text(path, text)
 
 
 if __name__ == "__main__":

@@ -179,6 +179,5 @@ def _check_box(spec: robots.RobotSpec) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = np.asarray(spec.target_low, dtype=float), np.asarray(spec.target_high, dtype=float)
     if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
         raise ValueError(f"target box of robot '{spec.name}' must be two finite 3-vectors, got {lo}, {hi}")
-    if np.any(lo >= hi):
-        raise ValueError(f"target box of robot '{spec.name}' is empty: low {tuple(lo)} is not below high {tuple(hi)}")
+    robots.check_box_order(lo, hi)
     return lo, hi

@@ -28,3 +28,12 @@ def write_urdf(tmp_path: Path):
         return p
 
     return _write
+
+
+def one_line_error(capsys, main, argv) -> str:
+    """Run a CLI ``main(argv)`` that must fail with exit code 2 and one stderr line, no traceback."""
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    return err

@@ -12,6 +12,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from conftest import one_line_error
 
 import envs
 import robots
@@ -28,14 +29,6 @@ from tools.train import main as train_main
 ROOT = Path(__file__).resolve().parents[1]
 XARM = robots.example_robot_data_share() / "example-robot-data/robots/xarm_description/urdf/xarm7.urdf"
 TINY = ["--device", "cpu", "--steps", "400", "--warmup", "200", "--batch-size", "32", "--eval-episodes", "1"]
-
-
-def _one_line_error(capsys, main, argv) -> str:
-    capsys.readouterr()
-    assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "Traceback" not in err
-    return err
 
 
 def test_bare_urdf_trains_in_the_twin_records_its_spec_and_evaluates(tmp_path, capsys):
@@ -58,13 +51,13 @@ def test_urdf_that_cannot_become_a_task_is_one_line(tmp_path, capsys, write_urdf
     from conftest import urdf_text
 
     fixed = write_urdf(urdf_text([("j", "fixed", "a", "b", "0 0 1")]), "fixed.urdf")
-    err = _one_line_error(capsys, train_main, ["--robot", str(fixed), "--out", str(tmp_path / "r"), *TINY])
+    err = one_line_error(capsys, train_main, ["--robot", str(fixed), "--out", str(tmp_path / "r"), *TINY])
     assert "fixed.urdf" in err or "actuated" in err
     assert not (tmp_path / "r").exists()  # nothing created for a robot that cannot train
-    assert "home" in _one_line_error(
+    assert "home" in one_line_error(
         capsys, train_main, ["--robot", "iiwa", "--set", "robot.home=[0, 1]", "--out", str(tmp_path / "h"), *TINY]
     )
-    assert "neither" in _one_line_error(capsys, evaluate_main, ["dls", "--robot", "no_such_arm"])
+    assert "neither" in one_line_error(capsys, evaluate_main, ["dls", "--robot", "no_such_arm"])
 
 
 def test_presets_choose_their_prior(tmp_path):

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import one_line_error
 
 from agents import NetConfig, make_actor
 from structprior.layout import ObsLayout
@@ -99,11 +100,7 @@ def test_sigint_saves_at_episode_end(tmp_path):
 
 
 def _err(capsys, argv, main=train_main) -> str:
-    capsys.readouterr()
-    assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "Traceback" not in err
-    return err
+    return one_line_error(capsys, main, argv)
 
 
 def test_bad_runs_and_checkpoints(tmp_path, capsys):

@@ -28,6 +28,12 @@ def resolve_robot(name_or_path: str) -> tuple[robots.RobotSpec | None, Path]:
     return (robots.registered_for(path) if path.is_file() else None), path
 
 
+def spec_chain_and_prior(spec: robots.RobotSpec, preset: str = "urdf") -> tuple[Chain, StructuralPrior]:
+    """The chain (at the spec's home pose) and prior of a robot spec, with its velocity bound and scale."""
+    chain = extract_chain(spec.urdf, ee=spec.ee, base=spec.base, q=spec.home)
+    return chain, build_prior(chain, preset, spec.velocity_bound, spec.workspace_scale)
+
+
 def chain_and_prior(
     name_or_path: str, ee: str | None = None, base: str | None = None, preset: str = "urdf"
 ) -> tuple[Chain, StructuralPrior, robots.RobotSpec | None]:
@@ -35,8 +41,7 @@ def chain_and_prior(
     spec, path = resolve_robot(name_or_path)
     use_spec = spec is not None and ee in (None, spec.ee) and base in (None, spec.base)
     if use_spec:
-        chain = extract_chain(path, ee=spec.ee, base=spec.base, q=spec.home)
-        prior = build_prior(chain, preset, spec.velocity_bound, spec.workspace_scale)
+        chain, prior = spec_chain_and_prior(spec, preset)
     else:
         chain = extract_chain(path, ee=ee, base=base)
         prior = build_prior(chain, preset)

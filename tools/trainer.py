@@ -44,8 +44,9 @@ from envs.vector import make_vector_env
 from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
 from structprior.layout import ObsLayout
-from structprior.prior import StructuralPrior, build_prior
+from structprior.prior import StructuralPrior
 from tools.checkpoint import CHECKPOINT_NAME, save_checkpoint
+from tools.common import spec_chain_and_prior
 from tools.config import RunConfig
 
 TRAIN_SEED_OFFSET = 2**32  # training resets never use the held-out seeds (10⁶ + i)
@@ -321,13 +322,6 @@ def resolve_prior_preset(cfg: RunConfig, spec: robots.RobotSpec) -> str:
     return cfg.prior
 
 
-def build_prior_for(spec: robots.RobotSpec, preset: str) -> StructuralPrior:
-    from structprior.chain import extract_chain
-
-    chain = extract_chain(spec.urdf, ee=spec.ee, base=spec.base, q=spec.home)
-    return build_prior(chain, preset, spec.velocity_bound, spec.workspace_scale)
-
-
 def build_agent(cfg: RunConfig, prior: StructuralPrior, layout: ObsLayout, a_max: float) -> TD3:
     torch.manual_seed(cfg.seed)
     actor = make_actor(cfg.actor, prior, cfg.net, a_max, layout)
@@ -340,7 +334,7 @@ def build_trainer(cfg: RunConfig, run_dir: Path, logger: TrainLogger | None = No
     if cfg.robot_spec is None or cfg.prior == "auto":
         raise StructPriorError("build_trainer needs a resolved config (robot_spec and prior set; see tools.train)")
     spec = robots.RobotSpec.from_dict(cfg.robot_spec)
-    prior = build_prior_for(spec, cfg.prior)
+    _, prior = spec_chain_and_prior(spec, cfg.prior)
     env = make_vector_env(cfg.sim, spec, cfg.num_envs, cfg.task, cfg.device, cfg.compile)
     layout = observation_layout(cfg.task, prior.n)
     agent = build_agent(cfg, prior, layout, env.a_max)
