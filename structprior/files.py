@@ -1,12 +1,22 @@
-"""Atomic file writes: a reader sees the old file or the new one, never half of one."""
+"""Output files: atomic writes, and checks that refuse a target writing would destroy.
+
+Every output path is untrusted input too. :func:`check_output_path` refuses what must never be
+written over (a directory, a device or pipe, one of the command's own inputs, a path under a file);
+:func:`atomic_write` writes a temp file in the same folder and renames it over the target, so a
+reader sees the old file or the new one, never half of one, and the old file survives any failure.
+Every OS error on the way becomes one :class:`StructPriorError` line.
+"""
 
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import BinaryIO
+
+from structprior.errors import StructPriorError
 
 
 def _umask() -> int:
@@ -15,21 +25,83 @@ def _umask() -> int:
     return mask
 
 
-def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> None:
-    """Call ``write(fh)`` on a temp file in the same folder, fsync it, then rename over ``path``."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a named pipe"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def _same(a: Path, b: Path) -> bool:
     try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def check_output_path(path: str | Path, *, inputs: Iterable[str | Path] = (), flag: str = "--out") -> Path:
+    """Return ``path`` if a regular file may be (over)written there, else raise one clear line.
+
+    Refused: an existing target that is not a regular file (a directory, ``/dev/…``, a pipe), a
+    target that is one of ``inputs`` (writing would destroy the input), a parent that is a file.
+    """
+    p = Path(path)
+    if str(path) == "":
+        raise StructPriorError(f"{flag} is empty; give a file path")
+    try:
+        st = p.stat() if p.exists() else None
+    except OSError as exc:
+        raise StructPriorError(f"{flag} {p}: cannot use it ({exc.strerror})") from None
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        raise StructPriorError(f"{flag} {p} is {_kind(st.st_mode)}; give a path to a regular file")
+    for src in inputs:
+        if src is not None and (_same(p, Path(src)) or p.absolute() == Path(src).absolute()):
+            raise StructPriorError(f"{flag} {p} is also an input of this command; writing it would destroy it")
+    for parent in p.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise StructPriorError(f"{flag} {p} lies under {parent}, which is a file, not a folder")
+            break
+    return p
+
+
+def check_distinct_outputs(**outputs: str | Path | None) -> None:
+    """Refuse two outputs of one command that name the same file (one would be lost)."""
+    seen: dict[Path, str] = {}
+    for flag, path in outputs.items():
+        if path is None:
+            continue
+        key = Path(path).absolute()
+        if key in seen:
+            raise StructPriorError(f"--{seen[key]} and --{flag} both name {path}; one would overwrite the other")
+        seen[key] = flag
+
+
+def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> None:
+    """Call ``write(fh)`` on a temp file in the same folder, fsync it, then rename over ``path``.
+
+    An OS error (read-only folder, disk full, path under a file) is one :class:`StructPriorError`
+    line; the temp file is removed and an existing ``path`` is left as it was.
+    """
+    p = check_output_path(path, flag="output")
+    tmp = None
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file ordinary permissions
         with os.fdopen(fd, "wb") as fh:
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        tmp = None
+    except OSError as exc:
+        raise StructPriorError(f"cannot write {p}: {exc.strerror or exc}; pick another path or free space") from None
+    finally:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import robots
 from structprior.chain import Chain, extract_chain
-from structprior.errors import StructPriorError
+from structprior.errors import StructPriorError, printable
 from structprior.prior import StructuralPrior, build_prior
 
 
@@ -54,8 +54,12 @@ def run_cli(main: Callable[[list[str] | None], int], prog: str) -> Callable[[lis
     def wrapped(argv: list[str] | None = None) -> int:
         try:
             return main(argv)
-        except (StructPriorError, robots.UnknownRobotError, FileNotFoundError) as exc:
-            print(f"{prog}: error: {exc}", file=sys.stderr)
+        except (StructPriorError, robots.UnknownRobotError) as exc:
+            print(f"{prog}: error: {printable(str(exc))}", file=sys.stderr)
+            return 2
+        except OSError as exc:  # any file problem not caught nearer its cause: still one line
+            where = f"{exc.filename}: " if exc.filename else ""
+            print(f"{prog}: error: {printable(where + (exc.strerror or str(exc)))}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:
             print(f"{prog}: interrupted", file=sys.stderr)
