@@ -3,10 +3,12 @@ metrics and the DLS reference controller.
 
 ``gym.make("structprior/Tracking-v0", robot=…)`` is the PyBullet env; ``gym.make_vec(
 "structprior/Tracking-v0", num_envs=E, vectorization_mode="vector_entry_point", robot=…)`` the twin.
+Bad input to either raises a one-line ``ValueError`` (the rules: ``envs.inputs``).
 """
 
 import gymnasium as gym
 
+from envs.inputs import EnvClosedError, ResetNeededError
 from envs.task import TASKS, TaskConfig, make_task, observation_layout
 from envs.tracking_env import TrackingEnv
 
@@ -19,4 +21,13 @@ if ENV_ID not in gym.registry:
         max_episode_steps=None,
     )
 
-__all__ = ["ENV_ID", "TASKS", "TaskConfig", "TrackingEnv", "make_task", "observation_layout"]
+__all__ = [
+    "ENV_ID",
+    "TASKS",
+    "EnvClosedError",
+    "ResetNeededError",
+    "TaskConfig",
+    "TrackingEnv",
+    "make_task",
+    "observation_layout",
+]

@@ -40,7 +40,7 @@ def _act_fn(policy) -> Callable[[np.ndarray], np.ndarray]:
 
 def run_episode(env: TrackingEnv, policy, seed: int, init_noise_std: float = 0.0) -> EpisodeRecorder:
     act = _act_fn(policy)
-    rec = EpisodeRecorder(env.layout, env.cfg.success_threshold)
+    rec = EpisodeRecorder(env.layout, env.cfg)
     obs, info = env.reset(seed=seed, options={"init_noise_std": init_noise_std})
     if hasattr(policy, "reset"):
         policy.reset(obs)

@@ -14,6 +14,19 @@ vectorization_mode="vector_entry_point", robot=…)``. Observations, rewards and
 tensors on the env's device; actions may be tensors or arrays. The whole state is a dict of
 tensors (:meth:`state_dict`), so training can checkpoint mid-episode and resume exactly.
 
+Inputs follow the PyBullet env's rules (``envs.inputs``): actions (E, N) of real numbers, NaN/inf
+refused, finite values beyond ±a_max clipped (a float64 1e300 included: it is clamped before the
+cast to the env's dtype); seeds None or integers ≥ 0 (one ≥ 2⁶⁴ is folded to 64 bits by numpy's
+``SeedSequence``); ``num_envs`` an integer in [1, 2²⁰]; reset ``options`` only ``init_noise_std``.
+``step()`` before the first ``reset()`` (or ``load_state_dict``) or after ``close()`` is refused.
+
+Autograd: ``step`` is differentiable w.r.t. actions that require grad (reward, observation and the
+next state depend on them through the integration and FK), across steps, so a differentiable
+trainer (SHAC) can backpropagate a horizon's return to its actions. ``reset()`` and the autoreset of
+ended envs write new episodes out of place, so they work while the state is part of a graph;
+``detach()`` cuts the graph (call it at each horizon's start). Actions that need no grad cost
+nothing extra.
+
 ``compile=True`` runs the per-step transition (integration, FK, reward) through ``torch.compile``
 (one graph per E; ~10 s to build). It gives the same numbers (tested); on the 2-core CPU it fuses
 the elementwise work around pytorch-kinematics' 4×4 products and took E = 1024 from 200k to 309k
@@ -24,7 +37,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -33,9 +45,11 @@ import torch
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 import robots
+from envs import inputs as I
 from envs import task as T
 from envs.task import TaskConfig
 from structprior.chain import extract_chain
+from structprior.errors import StructPriorError
 
 
 def build_pk_chain(spec: robots.RobotSpec, device, dtype=torch.float32) -> pk.SerialChain:
@@ -59,11 +73,17 @@ class KinematicTrackingVectorEnv(VectorEnv):
         compile: bool = False,
         **overrides,
     ):
-        self.spec_robot = robots.resolve(robot) if isinstance(robot, str) else robot
+        self.num_envs = I.check_count("num_envs", num_envs, I.MAX_TWIN_ENVS)
+        if dtype not in (torch.float32, torch.float64):
+            raise StructPriorError(f"dtype must be torch.float32 or torch.float64, got {I.show(dtype)}")
+        try:
+            self.device = torch.device(device)
+        except (RuntimeError, TypeError):
+            raise StructPriorError(f"unknown device {I.show(device)}; use e.g. 'cpu' or 'cuda'") from None
+        self.dtype = dtype
+        self.spec_robot = I.robot_spec(robot)
         s = self.spec_robot
-        self.cfg = replace(config or TaskConfig(), **overrides)
-        self.device, self.dtype = torch.device(device), dtype
-        self.num_envs = int(num_envs)
+        self.cfg = T.configure(config, overrides)
         chain = extract_chain(s.urdf, ee=s.ee, base=s.base, q=s.home)
         self.n = chain.n
         self.pk = build_pk_chain(s, self.device, dtype)
@@ -87,6 +107,7 @@ class KinematicTrackingVectorEnv(VectorEnv):
         self.t = torch.zeros(E, dtype=torch.long, device=self.device)
         self.a_prev = torch.zeros(E, self.n, **t)
         self.needs_reset = torch.zeros(E, dtype=torch.bool, device=self.device)
+        self.ready = False  # an episode is running: reset() or load_state_dict() happened
         self.gen = torch.Generator(device=self.device)
         self.gen.manual_seed(0)
         self._transition = (
@@ -118,11 +139,17 @@ class KinematicTrackingVectorEnv(VectorEnv):
         q0 = self.home.expand(k, -1).clone()
         if sigma > 0:
             q0 += sigma * torch.randn(k, self.n, generator=self.gen, device=self.device, dtype=self.dtype)
-        self.q[idx] = torch.maximum(torch.minimum(q0, self.upper), self.lower)
+        q0 = torch.maximum(torch.minimum(q0, self.upper), self.lower)
+        goal, p = self.sample_targets(k), self.fk(q0)
+        if any(getattr(self, key).requires_grad for key in _GRAPH_KEYS):
+            # the state is part of an autograd graph: write the new episodes into copies, not in place
+            for key in _GRAPH_KEYS:
+                setattr(self, key, getattr(self, key).clone())
+        self.q[idx] = q0
         self.qd[idx] = 0.0
-        self.goal[idx] = self.sample_targets(k)
-        self.p[idx] = self.fk(self.q[idx])
-        self.p0[idx] = self.p[idx]
+        self.goal[idx] = goal
+        self.p[idx] = p
+        self.p0[idx] = p
         self.t[idx] = 0
         self.a_prev[idx] = 0.0
         self.needs_reset[idx] = False
@@ -130,11 +157,27 @@ class KinematicTrackingVectorEnv(VectorEnv):
     def obs(self) -> torch.Tensor:
         return T.observe(self.cfg, T.Snapshot(self.q, self.qd, self.p, self.goal, self.p0, self.t, self.a_prev))
 
+    def _check_open(self) -> None:
+        if self.closed:
+            raise I.EnvClosedError("this env is closed; make a new KinematicTrackingVectorEnv")
+
+    def detach(self) -> None:
+        """Cut the autograd graph: the state keeps its values but no longer depends on past actions."""
+        for key in _GRAPH_KEYS:
+            setattr(self, key, getattr(self, key).detach().clone())
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._check_open()
+        seed = I.check_seed(seed)
+        options = I.check_options(options, {"init_noise_std": "a number ≥ 0 (rad)"})
+        sigma = I.noise_std(options.get("init_noise_std", self.cfg.init_noise_std))
         if seed is not None:
-            self.gen.manual_seed(int(seed))
-        sigma = float((options or {}).get("init_noise_std", self.cfg.init_noise_std))
+            if seed >= 2**64:  # torch takes 64 bits: fold a bigger seed, still one stream per seed
+                seed = int(np.random.SeedSequence(seed).generate_state(1, np.uint64)[0])
+            self.gen.manual_seed(seed)
+        self.detach()  # a new episode for every env: no gradient reaches back into the last ones
         self._reset_idx(torch.arange(self.num_envs, device=self.device), sigma)
+        self.ready = True
         return self.obs(), {"p_ref": self.p0.clone(), "distance": (self.p - self.goal).norm(dim=-1)}
 
     def reference(self, t: torch.Tensor | None = None) -> torch.Tensor:
@@ -152,11 +195,10 @@ class KinematicTrackingVectorEnv(VectorEnv):
         return q_new, (q_new - q) / dt, p, t, p_ref, reward, parts["distance"], a
 
     def step(self, actions):
-        a = torch.as_tensor(actions, device=self.device, dtype=self.dtype)
-        if a.shape != (self.num_envs, self.n):
-            raise ValueError(f"actions must have shape ({self.num_envs}, {self.n}), got {tuple(a.shape)}")
-        if not torch.isfinite(a).all():
-            raise ValueError("actions hold NaN or inf")
+        if not self.ready or self.closed:
+            self._check_open()
+            raise I.ResetNeededError("no episode is running: call reset() before step()")
+        a = I.torch_actions(actions, (self.num_envs, self.n), self.device, self.dtype, self.a_max)
         done_before = self.needs_reset.clone()
         out = self._transition(self.q, a, self.t, self.a_prev)
         self.q, self.qd, self.p, self.t, p_ref, reward, d, self.a_prev = out
@@ -164,16 +206,56 @@ class KinematicTrackingVectorEnv(VectorEnv):
         info = {"p_ref": p_ref, "distance": d, "is_success": success}
         # next-step autoreset: envs that ended on the previous step start over now
         idx = done_before.nonzero().flatten()
-        self._reset_idx(idx, self.cfg.init_noise_std)
-        reward[idx], terminated[idx], truncated[idx] = 0.0, False, False
+        if len(idx):
+            self._reset_idx(idx, self.cfg.init_noise_std)
+            reward = reward.masked_fill(done_before, 0.0)  # out of place: reward may carry a graph
+            terminated[idx], truncated[idx] = False, False
         self.needs_reset = terminated | truncated
         return self.obs(), reward.float(), terminated, truncated, info
 
     def state_dict(self) -> dict:
         keys = ("q", "qd", "p", "goal", "p0", "t", "a_prev", "needs_reset")
-        return {k: getattr(self, k).cpu().clone() for k in keys} | {"gen": self.gen.get_state()}
+        return {k: getattr(self, k).detach().cpu().clone() for k in keys} | {"gen": self.gen.get_state()}
 
     def load_state_dict(self, d: dict) -> None:
-        for k in ("q", "qd", "p", "goal", "p0", "t", "a_prev", "needs_reset"):
-            setattr(self, k, d[k].to(self.device))
-        self.gen.set_state(d["gen"])
+        """Continue from :meth:`state_dict`'s output; every entry is checked (keys, shapes, dtypes,
+        finite values) before anything changes, so a bad saved state is one ValueError."""
+        self._check_open()
+        if not isinstance(d, dict):
+            raise StructPriorError(f"saved env state must be a dict, got {type(d).__name__}")
+        E, n = self.num_envs, self.n
+        want = {"q": (E, n), "qd": (E, n), "a_prev": (E, n), "p": (E, 3), "goal": (E, 3), "p0": (E, 3)}
+        want |= {"t": (E,), "needs_reset": (E,)}
+        missing = [k for k in (*want, "gen") if k not in d]
+        if missing:
+            raise StructPriorError(f"saved env state lacks {', '.join(missing)}; it is not a twin's state_dict()")
+        new = {}
+        for k, shape in want.items():
+            v = d[k]
+            if not isinstance(v, torch.Tensor) or tuple(v.shape) != shape:
+                got = tuple(v.shape) if isinstance(v, torch.Tensor) else type(v).__name__
+                raise StructPriorError(
+                    f"saved env state {k} has shape {got}, this env needs {shape} ({E} envs of a {n}-joint arm)"
+                )
+            if k == "needs_reset":
+                ok = v.dtype == torch.bool
+            elif k == "t":
+                ok = not v.is_floating_point() and v.dtype != torch.bool and bool(((v >= 0) & (v <= 2**62)).all())
+            else:
+                ok = v.is_floating_point() and bool(torch.isfinite(v).all())
+            if not ok:
+                raise StructPriorError(f"saved env state {k} holds values of the wrong type or NaN/inf ({v.dtype})")
+            dtype = self.dtype if v.is_floating_point() else (torch.long if k == "t" else torch.bool)
+            new[k] = v.detach().to(device=self.device, dtype=dtype).clone()
+        gen = torch.Generator(device=self.device)
+        try:
+            gen.set_state(d["gen"])
+        except (RuntimeError, TypeError, ValueError):
+            raise StructPriorError("saved env state gen is not a torch generator state") from None
+        for k, v in new.items():
+            setattr(self, k, v)
+        self.gen = gen
+        self.ready = True
+
+
+_GRAPH_KEYS = ("q", "qd", "p", "goal", "p0", "a_prev")  # state tensors an action's gradient can reach

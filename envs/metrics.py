@@ -2,17 +2,33 @@
 
 Arrays of one episode of T control steps: ``p_ee`` and ``p_ref`` are (T+1, 3) with row 0 the
 reset state (p_ref(0) = p_0), ``rewards`` (T,), ``actions`` (T, N), ``goal`` (3,).
+
+The success threshold has one source, the task's ``TaskConfig.success_threshold`` (the env's
+``is_success`` uses it too): :class:`EpisodeRecorder` reads it from the task config it is given, and
+the pure functions default to the default task's.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 
+from envs.task import TaskConfig
+from structprior.errors import StructPriorError
 from structprior.layout import ObsLayout
 
-SUCCESS_THRESHOLD = 0.05
+
+def _threshold(threshold: float | None) -> float:
+    """``threshold`` (m), or the default task's ``success_threshold`` when None."""
+    if threshold is None:
+        return TaskConfig.success_threshold
+    if isinstance(threshold, bool) or not (
+        isinstance(threshold, numbers.Real) and math.isfinite(threshold) and threshold > 0
+    ):
+        raise StructPriorError(f"success threshold must be a finite number > 0 (m), got {threshold!r}")
+    return float(threshold)
 
 
 def distance_to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -29,12 +45,14 @@ def episode_metrics(
     goal: np.ndarray,
     rewards: np.ndarray,
     actions: np.ndarray,
-    threshold: float = SUCCESS_THRESHOLD,
+    threshold: float | None = None,
 ) -> dict[str, float]:
     """Per-episode metrics of method §7. Steps are counted from 1 (the state after action 1).
 
-    ``time_to_success`` is NaN when the episode never comes within ``threshold`` of the goal.
+    ``time_to_success`` is NaN when the episode never comes within ``threshold`` (m; None: the
+    default task's ``success_threshold``) of the goal.
     """
+    threshold = _threshold(threshold)
     d = np.linalg.norm(p_ee[1:] - goal, axis=1)
     hit = np.flatnonzero(d < threshold)
     track = np.linalg.norm(p_ee[1:] - p_ref[1:], axis=1)
@@ -53,12 +71,14 @@ def episode_metrics(
     }
 
 
-def stability_metrics(p_ee: np.ndarray, p_ref: np.ndarray, threshold: float = SUCCESS_THRESHOLD) -> dict[str, float]:
+def stability_metrics(p_ee: np.ndarray, p_ref: np.ndarray, threshold: float | None = None) -> dict[str, float]:
     """method §7 stability study metrics: e_k = p_ee(k) − p_ref(k), V = ||e_k||², k = 0..T.
 
     negative-dV ratio: share of k in 0..T−1 with V(k+1) < V(k). Recovery step: the first k after
-    which ||e_j|| < threshold for all j ≥ k (T when the final error is not below it).
+    which ||e_j|| < threshold for all j ≥ k (T when the final error is not below it); ``threshold``
+    as in :func:`episode_metrics`.
     """
+    threshold = _threshold(threshold)
     e = np.linalg.norm(p_ee - p_ref, axis=1)
     V = e**2
     T = len(e) - 1
@@ -80,12 +100,18 @@ def stability_metrics(p_ee: np.ndarray, p_ref: np.ndarray, threshold: float = SU
 class EpisodeRecorder:
     """Collects what the metrics need, one ``reset`` and T ``step`` calls per episode.
 
-    Observations are read by field name through the env's ``layout`` (fields q, p_ee, goal).
+    Observations are read by field name through the env's ``layout`` (fields q, p_ee, goal); the
+    success threshold is the task's (``cfg.success_threshold``, the one the env's ``is_success`` uses).
     """
 
-    def __init__(self, layout: ObsLayout, threshold: float = SUCCESS_THRESHOLD):
+    def __init__(self, layout: ObsLayout, cfg: TaskConfig):
+        if not isinstance(cfg, TaskConfig):
+            raise StructPriorError(
+                f"EpisodeRecorder needs the env's TaskConfig (env.cfg) for its success threshold, got {cfg!r}"
+            )
         layout.require("q", "p_ee", "goal")
-        self.layout, self.threshold = layout, threshold
+        self.layout, self.cfg = layout, cfg
+        self.threshold = cfg.success_threshold
         q = layout.slice("q")
         self.n = q.stop - q.start
         self.p_ee: list[np.ndarray] = []
@@ -97,7 +123,7 @@ class EpisodeRecorder:
         self.goal = np.zeros(3)
 
     def reset(self, obs: np.ndarray, info: dict) -> None:
-        self.__init__(self.layout, self.threshold)
+        self.__init__(self.layout, self.cfg)
         self.goal = np.asarray(self.layout.get(obs, "goal"), dtype=float)
         self._add(obs, info)
 

@@ -19,14 +19,15 @@ a :class:`Snapshot`) and its name in :data:`VARIANT_FIELDS`. To add a reward ter
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+import numbers
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 
-from structprior.errors import StructPriorError
+from structprior.errors import StructPriorError, printable
 from structprior.layout import ObsField, ObsLayout
 
 TARGET_BATCH = 256  # FK samples per target-sampling round
@@ -58,12 +59,17 @@ class TaskConfig:
     max_target_tries: int = 20000  # FK samples before the target box is declared unreachable
 
     def __post_init__(self):
-        if self.variant not in VARIANT_FIELDS:
-            raise StructPriorError(f"unknown task variant '{self.variant}'; known: {', '.join(VARIANT_FIELDS)}")
-        for name in ("time_step", "success_threshold", "reference_horizon", "episode_steps", "physics_steps"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise StructPriorError(f"task field {name} must be a positive number, got {v!r}")
+        self.validate()
+
+    def validate(self) -> TaskConfig:
+        """Check every field's type and range (:data:`FIELD_RULES`); numbers are stored as plain
+        ``int``/``float``. Runs on construction, so ``replace``, :meth:`from_dict` (a run's
+        ``config.json``) and CLI ``--set task.x=…`` overrides are all checked here."""
+        if not isinstance(self.variant, str) or self.variant not in VARIANT_FIELDS:
+            raise StructPriorError(f"unknown task variant {_show(self.variant)}; known: {', '.join(VARIANT_FIELDS)}")
+        for name, (kind, low, high) in FIELD_RULES.items():
+            object.__setattr__(self, name, _check_field(name, getattr(self, name), kind, low, high))
+        return self
 
     @property
     def control_dt(self) -> float:
@@ -73,12 +79,93 @@ class TaskConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> TaskConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise StructPriorError(f"unknown task fields: {', '.join(sorted(unknown))}")
+    def from_dict(cls, d: Mapping) -> TaskConfig:
+        if not isinstance(d, Mapping):
+            raise StructPriorError(f"a task config must be a mapping of fields, got {type(d).__name__}")
+        _check_names(d)
         return cls(**d)
+
+
+# field → (kind, low, high): "int" an integer in [low, high]; "real" a finite number in [low, high];
+# "positive" a finite number in (low, high]; "bool" true or false. Every field but variant has one.
+FIELD_RULES: dict[str, tuple[str, float, float]] = {
+    "time_step": ("positive", 0.0, 1.0),  # s
+    "physics_steps": ("int", 1, 10_000),
+    "episode_steps": ("int", 1, 10**7),
+    "reference_horizon": ("int", 1, 10**7),
+    "success_threshold": ("positive", 0.0, math.inf),  # m
+    "w_goal": ("real", -math.inf, math.inf),
+    "w_track": ("real", -math.inf, math.inf),
+    "w_success": ("real", -math.inf, math.inf),
+    "w_track_lin": ("real", -math.inf, math.inf),
+    "w_smooth": ("real", -math.inf, math.inf),
+    "goal_exp_scale": ("real", 0.0, math.inf),
+    "track_exp_scale": ("real", 0.0, math.inf),
+    "track_lin_scale": ("positive", 0.0, math.inf),  # m
+    "default_force": ("positive", 0.0, math.inf),  # N·m
+    "gravity": ("real", -math.inf, math.inf),  # m/s²
+    "init_noise_std": ("real", 0.0, math.inf),  # rad
+    "terminate_on_success": ("bool", 0, 1),
+    "min_target_distance": ("real", 0.0, math.inf),  # m
+    "max_target_tries": ("int", 1, 10**8),
+}
+assert set(FIELD_RULES) | {"variant"} == {f.name for f in fields(TaskConfig)}, "every task field needs a rule"
+
+
+def _show(v) -> str:
+    return printable(repr(v), 80)
+
+
+def _check_field(name: str, v, kind: str, low: float, high: float):
+    """``v`` as the field's plain type, or a one-line error naming the field and its range."""
+    is_bool = isinstance(v, bool | np.bool_)
+    if kind == "bool":
+        if not is_bool:
+            raise StructPriorError(f"task field {name} must be true or false, got {_show(v)}")
+        return bool(v)
+    if kind == "int":
+        if is_bool or not isinstance(v, int | np.integer) or not low <= v <= high:
+            raise StructPriorError(f"task field {name} must be an integer in [{low}, {high}], got {_show(v)}")
+        return int(v)
+    open_low = kind == "positive"
+    if high == math.inf:
+        rng = f"> {low:g}" if open_low else ("" if low == -math.inf else f"≥ {low:g}")
+    else:
+        rng = f"in {'(' if open_low else '['}{low:g}, {high:g}]"
+    if (
+        is_bool
+        or not isinstance(v, numbers.Real)
+        or not math.isfinite(v)
+        or (v <= low if open_low else v < low)
+        or v > high
+    ):
+        raise StructPriorError(f"task field {name} must be a finite number {rng}".rstrip() + f", got {_show(v)}")
+    return float(v)
+
+
+def _check_names(overrides: Mapping) -> None:
+    known = {f.name for f in fields(TaskConfig)}
+    unknown = [str(k) for k in overrides if k not in known]
+    if unknown:
+        raise StructPriorError(
+            f"unknown task field{'s' if len(unknown) > 1 else ''} {printable(', '.join(sorted(unknown)), 200)}; "
+            f"known: {', '.join(sorted(known))}"
+        )
+
+
+def configure(config: TaskConfig | Mapping | None, overrides: Mapping) -> TaskConfig:
+    """An env's task: ``config`` (a TaskConfig, a dict of its fields, or None for the default) with
+    field ``overrides``, every field checked."""
+    if config is None:
+        config = TaskConfig()
+    elif isinstance(config, Mapping):
+        config = TaskConfig.from_dict(config)
+    elif not isinstance(config, TaskConfig):
+        raise StructPriorError(
+            f"config must be a TaskConfig, a dict of its fields or None, got {type(config).__name__}"
+        )
+    _check_names(overrides)
+    return replace(config, **overrides) if overrides else config
 
 
 # --- observation -------------------------------------------------------------------------------
@@ -156,9 +243,9 @@ def _next_reference(s: Snapshot, c: TaskConfig):
 
 def make_task(name: str = "paper", **overrides) -> TaskConfig:
     """A named task variant, with field overrides (``make_task("paper", episode_steps=100)``)."""
-    if name not in TASKS:
-        raise StructPriorError(f"unknown task '{name}'; known: {', '.join(TASKS)}")
-    return replace(TASKS[name], **overrides)
+    if not isinstance(name, str) or name not in TASKS:
+        raise StructPriorError(f"unknown task {_show(name)}; known: {', '.join(TASKS)}")
+    return configure(TASKS[name], overrides)
 
 
 def observation_layout(cfg: TaskConfig, n: int) -> ObsLayout:

@@ -15,11 +15,19 @@ URDF effort limit. One control step = 10 physics steps of 1/240 s. Every episode
 steps and ends *truncated* (unless ``terminate_on_success``). Reward, reference and targets are
 ``envs.task``'s (method §6); targets are drawn from ``self.np_random``, so ``reset(seed=…)`` fixes them.
 ``robot`` is a registered name, a URDF path (its spec derived by ``robots.resolve``) or a RobotSpec.
+
+Inputs (``envs.inputs``; bad ones raise a one-line ``ValueError``): an action is N real numbers
+(array, list, tuple or tensor; a tensor is detached), shape (N,) exactly; NaN/inf are refused and a
+finite value beyond ±a_max is clipped to it. ``reset(seed=…)`` takes None or an integer ≥ 0 (any
+size); ``options`` may hold ``goal`` (three finite numbers within the arm's reach) and
+``init_noise_std`` (≥ 0) only. Once an episode has ended (``terminated`` or ``truncated``),
+``step()`` raises :class:`~envs.inputs.ResetNeededError` (a ``ValueError`` and Gymnasium's
+``ResetNeeded``) until ``reset()``, as it does before the first reset: Gymnasium's vector envs and
+wrappers reset an ended episode, never step it. ``close()`` may be called twice; ``step``/``reset``
+after it raise :class:`~envs.inputs.EnvClosedError`.
 """
 
 from __future__ import annotations
-
-from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -27,9 +35,11 @@ import pybullet
 from pybullet_utils import bullet_client
 
 import robots
+from envs import inputs as I
 from envs import task as T
 from envs.task import TaskConfig
 from structprior.chain import Chain, extract_chain
+from structprior.errors import StructPriorError
 from structprior.kinematics import PinocchioArm
 
 
@@ -45,8 +55,8 @@ class TrackingEnv(gym.Env):
         render_mode: str | None = None,
         **overrides,
     ):
-        self.spec_robot = robots.resolve(robot) if isinstance(robot, str) else robot
-        self.cfg = replace(config or TaskConfig(), **overrides)
+        self.spec_robot = I.robot_spec(robot)
+        self.cfg = T.configure(config, overrides)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
@@ -59,6 +69,7 @@ class TrackingEnv(gym.Env):
         self.lower, self.upper = self.chain.lower, self.chain.upper
         self.box_low, self.box_high = _check_box(s)
         self.home_ee = self.kin.fk(self.home)
+        self.reach = _reach(self.chain)
         self._check_reachable()
         self.action_space = gym.spaces.Box(-self.a_max, self.a_max, (self.n,), dtype=np.float32)
         self.layout = T.observation_layout(self.cfg, self.n)
@@ -69,6 +80,7 @@ class TrackingEnv(gym.Env):
         self.goal = np.zeros(3)
         self.p0 = np.zeros(3)
         self.a_prev = np.zeros(self.n)
+        self._ended: str | None = "no episode is running"  # why step() needs a reset first; None: running
 
     # --- simulator -------------------------------------------------------------------------
     def _connect(self) -> None:
@@ -115,15 +127,33 @@ class TrackingEnv(gym.Env):
             raise ValueError(f"robot '{self.spec_robot.name}': {exc}") from None
 
     # --- Gymnasium API ---------------------------------------------------------------------
+    def _live_client(self) -> bullet_client.BulletClient:
+        if self._client is None:
+            raise I.EnvClosedError("this env is closed; make a new TrackingEnv")
+        return self._client
+
+    def _check_goal(self, value) -> np.ndarray:
+        g = I.goal_point(value)
+        d = float(np.linalg.norm(g - self.chain.origins[0]))
+        if d > self.reach + 1e-6:
+            raise StructPriorError(
+                f"goal {_fmt(g)} is {d:.3g} m from the first joint of robot '{self.spec_robot.name}', beyond its "
+                f"reach of {self.reach:.3g} m; pick a goal in the workspace, e.g. inside the target box "
+                f"{_fmt(self.box_low)}–{_fmt(self.box_high)}"
+            )
+        return g
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        c = self._live_client()
+        seed = I.check_seed(seed)
+        options = I.check_options(options, RESET_OPTIONS)  # all checked before any state changes
+        sigma = I.noise_std(options.get("init_noise_std", self.cfg.init_noise_std))
+        goal = self._check_goal(options["goal"]) if "goal" in options else None
         super().reset(seed=seed)
         rng = self.np_random
-        options = options or {}
-        sigma = float(options.get("init_noise_std", self.cfg.init_noise_std))
         q0 = self.home + (rng.normal(0.0, sigma, self.n) if sigma > 0 else 0.0)
         q0 = np.clip(q0, self.lower, self.upper)
-        self.goal = np.asarray(options["goal"], dtype=float) if "goal" in options else self._sample_target(rng)
-        c = self._client
+        self.goal = goal if goal is not None else self._sample_target(rng)
         for jid, qi in zip(self.joint_ids, q0):
             c.resetJointState(self.body, jid, qi, 0.0)
         for jid in self.other_ids:  # grippers etc.: back to 0 so episodes are reproducible
@@ -135,16 +165,15 @@ class TrackingEnv(gym.Env):
         self.a_prev = np.zeros(self.n)
         q, qd, p = self._read()
         self.p0 = p.copy()
+        self._ended = None
         info = {"p_ref": p.copy(), "distance": float(np.linalg.norm(p - self.goal)), "is_success": False}
         return self._obs(q, qd, p), info
 
     def step(self, action):
-        a = np.asarray(action, dtype=float)
-        if a.shape != (self.n,):
-            raise ValueError(f"action must have shape ({self.n},), got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action holds NaN or inf: {a}")
-        a = np.clip(a, -self.a_max, self.a_max)
+        if self._ended is not None:
+            self._live_client()
+            raise I.ResetNeededError(f"{self._ended}: call reset() before step()")
+        a = np.clip(I.numpy_action(action, self.n), -self.a_max, self.a_max)
         c = self._client
         c.setJointMotorControlArray(
             self.body, self.joint_ids, pybullet.VELOCITY_CONTROL, targetVelocities=a.tolist(), forces=self.forces
@@ -157,22 +186,44 @@ class TrackingEnv(gym.Env):
         reward, parts = T.reward(self.cfg, p, p_ref, self.goal, a, self.a_prev, self.a_max)
         self.a_prev = a
         success, terminated, truncated = T.episode_end(self.cfg, parts["distance"], self.t)
+        if terminated or truncated:
+            how = "terminated on success" if terminated else "truncated"
+            self._ended = f"the episode has ended ({how} at step {self.t})"
         info = {"p_ref": p_ref, "distance": float(parts["distance"]), "is_success": bool(success), "t": self.t}
         return self._obs(q, qd, p), float(reward), bool(terminated), bool(truncated), info
 
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        c = self._client
+        c = self._live_client()
         view = c.computeViewMatrixFromYawPitchRoll([0.3, 0, 0.4], 1.8, 50, -25, 0, 2)
         proj = c.computeProjectionMatrixFOV(60, 4 / 3, 0.05, 10)
         w, h, rgba, _, _ = c.getCameraImage(320, 240, view, proj, renderer=pybullet.ER_TINY_RENDERER)
         return np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3]
 
     def close(self):
+        """Disconnect from PyBullet; a second call does nothing."""
         if self._client is not None:
             self._client.disconnect()
             self._client = None
+            self._ended = "this env is closed"
+
+
+RESET_OPTIONS = {
+    "goal": "three finite numbers (m, base frame) within reach",
+    "init_noise_std": "a number ≥ 0 (rad)",
+}
+
+
+def _reach(chain: Chain) -> float:
+    """An upper bound on the end-effector's distance from the first joint (m): the joint-to-joint
+    offsets are rigid for revolute joints (triangle inequality), and a prismatic joint adds its travel."""
+    slide = sum(j.upper - j.lower for j in chain.joints if j.type == "prismatic")
+    return float(chain.link_lengths.sum() + slide)
+
+
+def _fmt(v) -> str:
+    return "(" + ", ".join(f"{float(x):.3g}" for x in v) + ")"
 
 
 def _check_box(spec: robots.RobotSpec) -> tuple[np.ndarray, np.ndarray]:

@@ -10,6 +10,7 @@ import numpy as np
 import pinocchio as pin
 import pybullet
 import pytest
+import torch
 from gymnasium.utils.env_checker import check_env
 
 import envs
@@ -150,3 +151,100 @@ def test_bad_robot_and_target_boxes():
         TrackingEnv(replace(spec, target_low=(0, 0, float("nan"))))
     with pytest.raises(ValueError, match="unreachable"):
         TrackingEnv(replace(spec, target_low=(3.0, 3.0, 3.0), target_high=(4.0, 4.0, 4.0)), max_target_tries=2000)
+
+
+def test_step_after_the_episode_ended_needs_a_reset():
+    """Gymnasium's convention, enforced: after terminated or truncated, reset() before step(); the
+    error is a ValueError and Gymnasium's ResetNeeded (what OrderEnforcing raises before a reset)."""
+    e = TrackingEnv("ur5", episode_steps=2)
+    with pytest.raises(gym.error.ResetNeeded, match="reset"):
+        e.step(np.zeros(6))  # before the first reset
+    e.reset(seed=0)
+    e.step(np.zeros(6))
+    assert e.step(np.zeros(6))[3]
+    with pytest.raises(ValueError, match=r"truncated at step 2\): call reset\(\)"):
+        e.step(np.zeros(6))
+    e.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):  # a refused action leaves the episode running
+        e.step(np.zeros(5))
+    assert not e.step(np.zeros(6))[3]
+    e.close()
+    e.close()  # a second close does nothing
+    with pytest.raises(ValueError, match="closed"):
+        e.step(np.zeros(6))
+    with pytest.raises(ValueError, match="closed"):
+        e.reset(seed=0)
+
+
+def test_vector_env_autoresets_ended_episodes():
+    from envs.vector import make_vector_env
+
+    v = make_vector_env("pybullet", "ur5", 2, TaskConfig(episode_steps=2))
+    v.reset(seed=0)
+    flags = [v.step(np.zeros((2, 6), dtype=np.float32))[3].tolist() for _ in range(5)]
+    assert flags == [[False, False], [True, True], [False, False], [False, False], [True, True]]
+    with pytest.raises(ValueError, match=r"shape \(2, 6\)"):
+        v.step(np.zeros(6))
+    with pytest.raises(ValueError, match="num_envs"):
+        make_vector_env("pybullet", "ur5", 0)
+    v.close()
+
+
+def test_actions_of_any_real_array_type_step_alike_and_are_clipped():
+    e = TrackingEnv("ur5")
+    a = [0.3, -0.2, 0.1, 0.0, 2.0, -0.4]
+    obs = []
+    for x in (np.array(a), a, torch.tensor(a, requires_grad=True), np.array(a, dtype=np.float32)):
+        e.reset(seed=0)
+        obs.append(e.step(x)[0])
+    assert all(np.allclose(o, obs[0], atol=1e-6) for o in obs)
+    e.reset(seed=0)
+    e.step(np.array([1e300, -1e300, 0, 0, 0, 0]))
+    assert e.a_prev.tolist() == [e.a_max, -e.a_max, 0, 0, 0, 0]
+    for bad, msg in ((np.full(6, 0.1j), "real numbers"), (["0.1"] * 6, "real numbers"), (np.zeros((1, 6)), "a batch")):
+        with pytest.raises(ValueError, match=msg):
+            e.step(bad)
+    e.close()
+
+
+def test_reset_options_are_checked():
+    e = TrackingEnv("ur5")
+    for options, msg in (
+        ({"goal": [0.3, np.nan, 0.3]}, "finite"),
+        ({"goal": [0.3, 0.3]}, "three"),
+        ({"goal": [5.0, 0.0, 0.0]}, "beyond its reach"),
+        ({"init_noise_std": -1.0}, "≥ 0"),
+        ({"gaol": [0.3, 0.0, 0.3]}, "unknown reset option 'gaol'"),
+    ):
+        with pytest.raises(ValueError, match=msg):
+            e.reset(seed=0, options=options)
+    obs, _ = e.reset(seed=0, options={"goal": (0.3, 0.1, 0.3), "init_noise_std": 0})
+    assert np.allclose(e.layout.get(obs, "goal"), [0.3, 0.1, 0.3])
+    e.close()
+
+
+def test_every_task_field_is_checked_in_one_place():
+    from envs.task import FIELD_RULES, make_task
+
+    assert set(FIELD_RULES) | {"variant"} == set(TaskConfig().to_dict())
+    for field, bad in (
+        ("physics_steps", -5),
+        ("physics_steps", 2.0),
+        ("time_step", float("nan")),
+        ("episode_steps", True),
+        ("w_goal", float("inf")),
+        ("terminate_on_success", "false"),
+        ("track_lin_scale", 0.0),
+        ("variant", 3),
+    ):
+        with pytest.raises(ValueError, match=field if field != "variant" else "variant"):
+            TaskConfig(**{field: bad})
+    with pytest.raises(ValueError, match="physics_steps"):  # a run's config.json edited by hand
+        TaskConfig.from_dict(TaskConfig().to_dict() | {"physics_steps": "10"})
+    with pytest.raises(ValueError, match="unknown task field"):
+        make_task("paper", episode_stpes=3)
+    with pytest.raises(ValueError, match="unknown task field"):
+        TrackingEnv("ur5", episode_stpes=3)
+    cfg = TaskConfig(gravity=-10, time_step=np.float32(0.01), episode_steps=np.int64(20))
+    assert type(cfg.gravity) is float and type(cfg.time_step) is float and type(cfg.episode_steps) is int
+    assert TaskConfig.from_dict(cfg.to_dict()) == cfg

@@ -96,6 +96,10 @@ def test_bad_actions():
         env.step(torch.zeros(3, 7))
     with pytest.raises(ValueError, match="NaN"):
         env.step(torch.full((2, 7), float("nan")))
+    with pytest.raises(ValueError, match="real numbers"):
+        env.step(torch.full((2, 7), 0.1j))
+    with pytest.raises(ValueError, match=r"\(2, 7\) batch"):
+        env.step(torch.zeros(7))
 
 
 def test_compiled_step_gives_the_eager_numbers():
@@ -111,3 +115,95 @@ def test_compiled_step_gives_the_eager_numbers():
         torch.testing.assert_close(oc, oe, atol=1e-6, rtol=0)
         torch.testing.assert_close(rc, re, atol=1e-6, rtol=0)
         assert torch.equal(te, tc) and torch.equal(tre, trc)
+
+
+def test_reward_is_differentiable_in_the_actions_and_reset_works_after():
+    """SHAC needs d(return)/d(actions) through step: finite, nonzero, equal to finite differences;
+    reset() and the autoreset of ended envs work while the state is part of the graph."""
+    env = KinematicTrackingVectorEnv("iiwa", 3, config=TaskConfig(episode_steps=2), dtype=torch.float64)
+    env.reset(seed=0)
+    gen = torch.Generator().manual_seed(0)
+    acts = [(0.4 * torch.rand(3, 7, generator=gen, dtype=torch.float64) - 0.2).requires_grad_() for _ in range(4)]
+
+    def ret(actions):
+        env.reset(seed=0)
+        return sum(env.step(a)[1].sum() for a in actions)  # 4 steps: crosses an autoreset at step 3
+
+    total = ret(acts)
+    total.backward()
+    g = acts[0].grad
+    assert torch.isfinite(g).all() and g.abs().sum() > 0
+    assert acts[2].grad.abs().sum() == 0  # step 3 autoresets every env: its reward is 0, no gradient
+    # the first action's gradient against central finite differences of the same (float32) return
+    e = torch.zeros_like(acts[0])
+    e[1, 2] = 1e-3
+    with torch.no_grad():
+        plus = ret([acts[0] + e, *acts[1:]])
+        minus = ret([acts[0] - e, *acts[1:]])
+    assert float(g[1, 2]) == pytest.approx(float(plus - minus) / 2e-3, rel=2e-2)
+    obs, _ = env.reset(seed=1)  # reset works after the graph was built (and backward ran)
+    assert not obs.requires_grad and not env.q.requires_grad
+    env.step(torch.zeros(3, 7))
+    a = torch.zeros(3, 7, requires_grad=True)
+    env.step(a)  # a step with grad, then detach(): the state leaves the graph
+    assert env.q.requires_grad
+    env.detach()
+    assert not env.q.requires_grad
+
+
+def test_actions_without_grad_build_no_graph_and_clip_like_pybullet():
+    env = KinematicTrackingVectorEnv("iiwa", 2)
+    env.reset(seed=0)
+    obs, r, *_ = env.step(np.full((2, 7), 1e300))  # float64 beyond float32: clipped, not inf
+    assert not r.requires_grad and not env.q.requires_grad
+    assert torch.equal(env.a_prev, torch.full((2, 7), env.a_max))
+    obs, r, *_ = env.step([[0] * 7] * 2)  # a list of ints
+    assert torch.isfinite(obs).all()
+
+
+def test_seed_rule_is_the_pybullet_envs():
+    pb, twin = TrackingEnv("ur5"), KinematicTrackingVectorEnv("ur5", 2)
+    for bad in (-1, 1.5, True, "3", np.float64(2.0)):
+        for env in (pb, twin):
+            with pytest.raises(ValueError, match="seed"):
+                env.reset(seed=bad)
+    for good in (0, np.int64(5), 2**70):
+        pb.reset(seed=good)
+        g1 = twin.reset(seed=good)[0]
+        assert torch.equal(g1, twin.reset(seed=good)[0])
+    assert not torch.equal(twin.reset(seed=2**70)[0], twin.reset(seed=2**70 + 1)[0])
+    assert torch.equal(twin.reset(seed=5)[0], twin.reset(seed=np.int64(5))[0])
+    pb.close()
+
+
+def test_lifecycle_and_counts():
+    with pytest.raises(ValueError, match="num_envs"):
+        KinematicTrackingVectorEnv("ur5", 0)
+    env = KinematicTrackingVectorEnv("ur5", 1)
+    with pytest.raises(ValueError, match="reset"):
+        env.step(torch.zeros(1, 6))
+    b = KinematicTrackingVectorEnv("ur5", 1)
+    env.reset(seed=0)
+    b.load_state_dict(env.state_dict())  # a loaded state is a running episode
+    b.step(torch.zeros(1, 6))
+    env.close()
+    env.close()
+    with pytest.raises(ValueError, match="closed"):
+        env.step(torch.zeros(1, 6))
+    with pytest.raises(ValueError, match="closed"):
+        env.reset()
+
+
+def test_a_bad_saved_state_is_refused_before_anything_changes():
+    env = KinematicTrackingVectorEnv("ur5", 2)
+    env.reset(seed=0)
+    good = env.state_dict()
+    for k, v in (("q", torch.zeros(5, 1)), ("t", torch.zeros(2)), ("p", torch.full((2, 3), float("nan")))):
+        with pytest.raises(ValueError, match=f"state {k}"):
+            env.load_state_dict(good | {k: v})
+    with pytest.raises(ValueError, match="lacks gen"):
+        env.load_state_dict({k: v for k, v in good.items() if k != "gen"})
+    with pytest.raises(ValueError, match="gen"):
+        env.load_state_dict(good | {"gen": torch.zeros(3)})
+    assert all(torch.equal(getattr(env, k), good[k]) for k in ("q", "p", "t"))
+    env.load_state_dict(good)

@@ -53,7 +53,7 @@ def test_stability_metrics_by_hand():
 
 
 def test_recorder_collects_what_metrics_need():
-    rec = EpisodeRecorder(observation_layout(TaskConfig(), 1))
+    rec = EpisodeRecorder(observation_layout(TaskConfig(), 1), TaskConfig())
     obs = lambda q, p: np.array([q, 0.0, p, 0.0, 0.0, 1.0, 0.0, 0.0])  # noqa: E731  n = 1
     rec.reset(obs(0.0, 0.0), {"p_ref": np.zeros(3)})
     rec.step(np.array([0.5]), obs(0.1, 0.5), 1.0, {"p_ref": np.array([0.5, 0, 0])})
@@ -61,3 +61,37 @@ def test_recorder_collects_what_metrics_need():
     m = rec.metrics()
     assert m["return"] == 3.0 and m["success"] == 1.0 and m["time_to_success"] == 2.0
     assert m["rmse"] == pytest.approx(math.sqrt(0.02**2 / 2))
+
+
+def test_success_threshold_has_one_source_the_task_config():
+    """The recorder's success and recovery use the env's TaskConfig.success_threshold, not a constant."""
+    p_ref = line([0.0] * 3)
+    p_ee = line([0.0, 0.06, 0.08])  # 8 cm from the goal at the end, 6 cm before
+    goal = np.array([0.0, 0.0, 0.0])
+    obs = lambda q, p: np.array([q, 0.0, p, 0.0, 0.0, *goal])  # noqa: E731  n = 1
+
+    def run(cfg):
+        rec = EpisodeRecorder(observation_layout(cfg, 1), cfg)
+        rec.reset(obs(0.0, 0.0), {"p_ref": p_ref[0]})
+        for k in (1, 2):
+            rec.step(np.zeros(1), obs(0.0, p_ee[k, 0]), 0.0, {"p_ref": p_ref[k]})
+        return rec.metrics()
+
+    default, wide = run(TaskConfig()), run(TaskConfig(success_threshold=0.1))
+    assert default["success"] == 0.0 and default["stability_success"] == 0.0
+    assert wide["success"] == 1.0 and wide["time_to_success"] == 1.0 and wide["stability_success"] == 1.0
+    assert episode_metrics(p_ee, p_ref, goal, np.zeros(2), np.zeros((2, 1)))["success"] == 0.0  # default task's
+    with pytest.raises(ValueError, match="TaskConfig"):
+        EpisodeRecorder(observation_layout(TaskConfig(), 1), 0.05)
+    with pytest.raises(ValueError, match="threshold"):
+        stability_metrics(p_ee, p_ref, threshold=float("nan"))
+
+
+def test_evaluation_uses_the_env_threshold():
+    from envs import TrackingEnv
+    from envs.evaluation import run_episode
+
+    env = TrackingEnv("ur5", success_threshold=0.2, episode_steps=3)
+    rec = run_episode(env, lambda obs: np.zeros(env.n), seed=0)
+    env.close()
+    assert rec.threshold == 0.2 and rec.cfg is env.cfg
