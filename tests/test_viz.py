@@ -1,16 +1,42 @@
-"""Rerun recordings, read back with rerun-sdk's own reader: entity paths and logged values."""
+"""Rerun recordings, read back with rerun-sdk's own reader: what the viewer needs to show them.
+
+Each kind of recording must carry a default blueprint with the expected views, put every 3-D
+entity in a frame of the robot (else the viewer draws nothing: "no transform path"), and log what
+should animate on the timeline the blueprint opens on.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+import rerun.urdf as rru
 import torch
 
 import robots
 from structprior import StructuralPrior
 from tools.structprior_cli import main as sp_main
 from tools.train import main as train_main
-from tools.viz import read_recording, tensor_values
+from tools.viz import columns, frames, read_blueprint, read_recording, sequence_range, tensor_values
+
+SPATIAL = ("Points3D:positions", "LineStrips3D:strips", "Asset3D:blob", "Mesh3D:vertex_positions")
+
+
+def _views(rrd) -> dict[str, dict]:
+    return {v["origin"]: v for v in read_blueprint(rrd)["views"]}
+
+
+def _link_frames(spec: robots.RobotSpec) -> set[str]:
+    tree = rru.UrdfTree.from_file_path(spec.urdf)
+    return {j.child_link for j in tree.joints()} | {tree.root_link().name}
+
+
+def assert_every_3d_entity_has_a_robot_frame(ents: dict, spec: robots.RobotSpec) -> None:
+    links = _link_frames(spec)
+    spatial = [e for e, b in ents.items() if columns(b) & set(SPATIAL)]
+    assert spatial
+    for e in spatial:
+        fr = frames(ents[e])
+        assert fr and fr <= links, f"{e} is in frames {fr or 'none'}, not in the robot's links"
 
 
 def test_prior_recording(tmp_path, capsys):
@@ -18,55 +44,96 @@ def test_prior_recording(tmp_path, capsys):
     assert sp_main(["build", "iiwa", "--out", str(tmp_path / "p.json"), "--rerun", str(rrd)]) == 0
     ents = read_recording(rrd)
     prior = StructuralPrior.load(tmp_path / "p.json")
+    vmax = max(np.abs(getattr(prior, k)).max() for k in "DCSP")
     for key in ("D", "C", "S", "P"):
-        assert f"/prior/heatmap/{key}" in ents
         (logged,) = tensor_values(ents[f"/prior/{key}"])
         assert np.allclose(logged, getattr(prior, key), atol=1e-12)
+        assert "EncodedImage:blob" in columns(ents[f"/prior/heatmap/{key}"])  # a PNG, not a float image
+        (rng,) = [r for rb in ents[f"/prior/{key}"] if "Tensor:value_range" in rb.schema.names
+                  for r in rb.column("Tensor:value_range").to_pylist()]
+        assert np.allclose(rng[0], [-vmax, vmax])  # one colour scale for all four
     assert {"/prior/w", "/chain/joint_origins", "/chain/links", "/prior/joints"} <= set(ents)
     assert any(p.startswith("/lbr_iiwa/visual_geometries/lbr_iiwa_link_7") for p in ents)  # the URDF model
+    assert not any("collision" in p for p in ents)  # visual meshes only
+    assert_every_3d_entity_has_a_robot_frame(ents, robots.get("iiwa"))
+    views = _views(rrd)
+    assert views["/"]["kind"] == "3D" and "- /prior/**" in views["/"]["contents"]
+    for key in "DCSP":
+        assert views[f"prior/heatmap/{key}"]["kind"] == "2D" and views[f"prior/{key}"]["kind"] == "Tensor"
+    assert views["prior/joints"]["kind"] == "TextDocument" and views["prior/w"]["kind"] == "BarChart"
 
 
-def test_training_recording_holds_the_models_biases(tmp_path):
+def test_prior_recording_shows_the_arm_at_q_ref(tmp_path, capsys):
+    """The chain is measured at q_ref, so the meshes are posed there too, not at q = 0."""
+    rrd = tmp_path / "p.rrd"
+    assert sp_main(["build", "iiwa", "--out", str(tmp_path / "p.json"), "--rerun", str(rrd)]) == 0
+    prior = StructuralPrior.load(tmp_path / "p.json")
+    batches = read_recording(rrd)["/transforms"]
+    quat = [r[0] for rb in batches for r in rb.column("Transform3D:quaternion").to_pylist()]
+    child = [c[0] for rb in batches for c in rb.column("Transform3D:child_frame").to_pylist()]
+    logged = dict(zip(child, quat))
+    tree = rru.UrdfTree.from_file_path(robots.get("iiwa").urdf)
+    moved = 0
+    for name, q in zip(prior.joint_names, prior.source["q_ref"]):
+        joint = tree.get_joint_by_name(name)
+        want = joint.compute_transform(q, clamp=False).quaternion.as_arrow_array().to_pylist()[0]
+        zero = joint.compute_transform(0.0, clamp=False).quaternion.as_arrow_array().to_pylist()[0]
+        assert np.allclose(logged[joint.child_link], want, atol=1e-6)
+        moved += not np.allclose(want, zero, atol=1e-6)
+    assert moved == 3  # iiwa's q_ref bends joints 2, 4 and 6
+
+
+def test_training_recording(tmp_path):
     run = tmp_path / "gt"
-    args = ["--steps", "400", "--warmup", "200", "--batch-size", "16", "--eval-every", "400", "--eval-episodes", "1"]
+    args = ["--steps", "400", "--warmup", "200", "--batch-size", "16", "--eval-every", "200", "--eval-episodes", "1"]
     assert train_main(["--actor", "gt", "--device", "cpu", "--out", str(run), "--rerun", *args]) == 0
-    ents = read_recording(run / "recording.rrd")
-    for path in (
-        "/train/return",
-        "/train/critic_loss",
-        "/eval/success",
-        "/eval/rmse",
-        "/eval/max_deviation",
-        "/transforms",
-        "/rollout/ee_path",
-        "/rollout/reference",
-        "/rollout/target",
-        "/rollout/attention/layer0",
-        "/bias/layer1/alpha/head3",
-    ):
+    rrd = run / "recording.rrd"
+    ents = read_recording(rrd)
+    for path in ("/train/return", "/train/critic_loss", "/eval/success/policy", "/eval/rmse/dls",
+                 "/eval/max_deviation/policy", "/bias/layer1/alpha/head3"):
         assert path in ents, path
     from tools.evaluate import load_policy
 
     policy, _, _ = load_policy(str(run))
     with torch.no_grad():
         B = policy.actor.structural_biases().numpy()
-    assert B.shape == (2, 4, 7, 7)
     for layer in range(2):
         for h in range(4):
-            (logged,) = tensor_values(ents[f"/bias/layer{layer}/head{h}"])
-            assert np.allclose(logged, B[layer, h], atol=1e-6)
-    att = tensor_values(ents["/rollout/attention/layer0"])
-    assert len(att) == 200 and att[0].shape == (4, 7, 7) and np.allclose(att[0].sum(-1), 1.0, atol=1e-5)
+            logged = tensor_values(ents[f"/bias/layer{layer}/head{h}"])
+            assert len(logged) == 3 and np.allclose(logged[-1], B[layer, h], atol=1e-6)  # start + 2 evaluations
+    # each evaluation's rollout in its own subtree, on its own stretch of control_step
+    r1, r2 = (sequence_range(ents[f"/rollouts/eval_{s:09d}/ee_path"], "control_step") for s in (200, 400))
+    assert r1 == (0, 200) and r2 == (201, 401)
+    att = tensor_values(ents["/attention/layer0/head2"])
+    assert len(att) == 400 and att[0].shape == (7, 7) and np.allclose(att[0].sum(-1), 1.0, atol=1e-5)
+    assert_every_3d_entity_has_a_robot_frame(ents, robots.get("iiwa"))
+    bp = read_blueprint(rrd)
+    assert bp["timeline"] == "step"
+    views = {v["origin"]: v["kind"] for v in bp["views"]}
+    for origin in ("train/return", "train/critic_loss", "train/actor_loss", "eval/success", "eval/rmse",
+                   "eval/max_deviation", "bias/layer0/alpha", "bias/layer1/alpha"):
+        assert views[origin] == "TimeSeries", origin
+    for layer in range(2):
+        for h in range(4):
+            assert views[f"bias/layer{layer}/head{h}"] == views[f"attention/layer{layer}/head{h}"] == "Tensor"
 
 
 @pytest.mark.parametrize("robot", robots.names())
 def test_inspect_dls_every_robot(robot, tmp_path, capsys):
     out = tmp_path / f"{robot}.rrd"
-    assert sp_main(["inspect", "dls", "--robot", robot, "--out", str(out)]) == 0
+    assert sp_main(["inspect", "dls", "--robot", robot, "--episodes", "2", "--out", str(out)]) == 0
     ents = read_recording(out)
-    assert "/transforms" in ents and "/rollout/ee_path" in ents
-    assert not any("attention" in p for p in ents)
+    assert "/transforms" in ents and not any("attention" in p or "collision" in p for p in ents)
     assert any("visual_geometries" in p for p in ents)
+    T = 200
+    for e in range(2):  # each episode its own subtree and stretch of control_step; target from its first step
+        assert sequence_range(ents[f"/episodes/episode_{e}/ee_path"], "control_step") == (e * (T + 1), e * (T + 1) + T)
+        assert sequence_range(ents[f"/episodes/episode_{e}/target"], "control_step")[0] == e * (T + 1)
+    assert sequence_range(ents["/transforms"], "control_step") == (0, 2 * (T + 1) - 1)
+    assert_every_3d_entity_has_a_robot_frame(ents, robots.get(robot))
+    bp = read_blueprint(out)
+    assert bp["timeline"] == "control_step"
+    assert any(v["kind"] == "3D" for v in bp["views"])
 
 
 @pytest.mark.parametrize("robot", ["panda", "ur5"])
@@ -78,5 +145,17 @@ def test_inspect_saved_gt_policy_on_other_arms(robot, tmp_path, capsys):
     assert sp_main(["inspect", str(run), "--out", str(out)]) == 0
     ents = read_recording(out)
     n = len(robots.get(robot).home)
-    (att,) = {a.shape for a in tensor_values(ents["/rollout/attention/layer1"])}
-    assert att == (4, n, n) and "/bias/layer0/head0" in ents
+    (att,) = {a.shape for a in tensor_values(ents["/attention/layer1/head3"])}
+    assert att == (n, n) and "/bias/layer0/head0" in ents
+    # a saved policy's biases are static: visible at every time, not only on log_time
+    assert sequence_range(ents["/bias/layer0/head0"], "log_time") is None
+    views = _views(out)
+    assert views["attention/layer1/head3"]["kind"] == views["bias/layer1/head3"]["kind"] == "Tensor"
+
+
+def test_matrix_views_put_row_i_down_column_j_across(tmp_path, capsys):
+    """Attention, B_h and the raw prior tensors all read like P's heatmap: i down (dim 0), j across (dim 1)."""
+    out = tmp_path / "p.rrd"
+    assert sp_main(["build", "iiwa", "--out", str(tmp_path / "p.json"), "--rerun", str(out)]) == 0
+    tensor_views = [v for v in read_blueprint(out)["views"] if v["kind"] == "Tensor"]
+    assert len(tensor_views) == 4 and all(v["slice"] == {"width": 1, "height": 0} for v in tensor_views)

@@ -1,20 +1,29 @@
 """Rerun recordings (``.rrd`` files, written with the SDK's save sink; open with ``rerun FILE.rrd``).
 
-- :func:`log_prior_recording`: D, C, S, P and w as tensors and labelled heatmaps, the chain's
-  joint origins and links in 3D, and the robot model via Rerun's built-in URDF loader.
-- :class:`TrainingRecorder`: one recording per training session on the ``step`` timeline:
-  training scalars, every layer/head's learned B_h and α_h at each evaluation, and one
-  evaluation rollout per evaluation on the ``control_step`` timeline.
-- :func:`log_rollout`: robot animated from joint angles (URDF logged once, one joint transform
-  per joint and control step, as Rerun's URDF tooling expects), end-effector path, reference
-  line, target and — for the GT actor — per-step attention maps.
-- :func:`read_recording`: the entities of a recording read back with rerun-sdk's own reader.
+Every recording carries a default blueprint, so it opens laid out as one would by hand:
+
+- :func:`log_prior_recording` (``structprior build --rerun``): the robot at the prior's pose
+  ``q_ref`` with the chain's joint origins and links drawn on it; D, C, S and P side by side as
+  labelled heatmaps on one colour scale (and as raw tensors in a second tab); the joint table and w.
+- :class:`TrainingRecorder` (``train --rerun``): every training scalar and every α_h in its own
+  plot on the ``step`` timeline; the held-out success, RMSE and max deviation beside the DLS
+  controller's line on the same targets; each layer/head's B_h; each evaluation's rollout
+  replayable on the ``control_step`` timeline, with the GT actor's attention per layer and head.
+- :func:`inspect_recording` (``structprior inspect``): one saved policy's episodes on
+  ``control_step``, each in its own subtree, the biases as fixed tensors.
+
+Conventions (method §4): every matrix — P, B_h, attention — is shown with row i (the query
+joint) down and column j across. 3-D overlays carry the robot's root frame, so they sit in the
+robot's 3-D view. Episode e of a recording occupies ``control_step`` ∈ [e·(T+1), e·(T+1)+T]; its
+overlays live under ``…/episode_e`` and are cleared when it ends, so scrubbing the timeline plays
+any of them. Only visual meshes are logged (collision meshes z-fight with them and double the size).
 """
 
 from __future__ import annotations
 
 import io
 import os
+import tempfile
 from collections import defaultdict
 from pathlib import Path
 
@@ -24,164 +33,338 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import rerun as rr  # noqa: E402
+import rerun.blueprint as rrb  # noqa: E402
 import rerun.urdf as rru  # noqa: E402
 import torch  # noqa: E402
 
 import robots  # noqa: E402
+from lxml import etree  # noqa: E402
+
 from structprior.prior import StructuralPrior  # noqa: E402
+from structprior.urdf import check_urdf_xml, read_urdf_bytes  # noqa: E402
 from tools.common import resolve_robot  # noqa: E402
 
 MATRICES = {"D": "path distance", "C": "range coupling", "S": "symmetry", "P": "P = C − D + S"}
+CONTROL = "control_step"  # the timeline on which rollouts play
+STEP = "step"  # the training-step timeline
+HEATMAP_DPI = 150  # reads when a tile is maximised; a PNG of a 7-joint matrix is ~60 KB
+ROW_I_COL_J = rrb.TensorSliceSelection(
+    width=rr.encodings.TensorDimensionSelection(1), height=rr.encodings.TensorDimensionSelection(0)
+)
+OVERLAYS = ("target", "reference", "ee_path", "p_ref")
+COLORS = {"ee": [255, 80, 40], "target": [40, 200, 60], "reference": [120, 120, 255], "chain": [230, 120, 30]}
 
 
-def open_recording(path: str | Path, name: str) -> rr.RecordingStream:
+# --- files and robot model ---------------------------------------------------------------------------
+def open_recording(path: str | Path, name: str, blueprint: rrb.Blueprint | None = None) -> rr.RecordingStream:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     rec = rr.RecordingStream(f"structprior_{name}")
-    rec.save(str(path))
+    rec.save(str(path), default_blueprint=blueprint)
     return rec
 
 
-def heatmap_png(m: np.ndarray, names: tuple[str, ...], title: str) -> np.ndarray:
-    """A labelled heatmap (joint names on both axes, values in the cells) as an RGB array."""
+def log_urdf(rec: rr.RecordingStream, urdf: Path, package_dirs: tuple[Path, ...] = ()) -> rru.UrdfTree:
+    """Log the robot's visual model once (static) and return its tree for joint transforms.
+
+    What is logged is a copy of the URDF without ``<collision>`` elements (collision meshes z-fight
+    with the visual ones and double the recording's size), mesh paths made absolute.
+    """
+    if package_dirs:
+        os.environ["ROS_PACKAGE_PATH"] = os.pathsep.join(str(p) for p in package_dirs)
+    root = check_urdf_xml(read_urdf_bytes(urdf), source=str(urdf))
+    for el in list(root.iter("collision")):
+        el.getparent().remove(el)
+    for mesh in root.iter("mesh"):
+        name = mesh.get("filename", "")
+        if "://" not in name:
+            mesh.set("filename", str((Path(urdf).parent / name).resolve()))
+    with tempfile.TemporaryDirectory() as tmp:
+        copy = Path(tmp) / Path(urdf).name
+        copy.write_bytes(etree.tostring(root))
+        tree = rru.UrdfTree.from_file_path(copy)
+        tree.log_urdf_to_recording(rec)
+    return tree
+
+
+def log_pose(rec: rr.RecordingStream, tree: rru.UrdfTree, names, q) -> None:
+    """Joint transforms for configuration ``q`` at the recording's current time (never static:
+    the URDF loader's own static transforms would clash with static ones)."""
+    for name, qi in zip(names, q):
+        rec.log("transforms", tree.get_joint_by_name(name).compute_transform(float(qi), clamp=False))
+
+
+def root_frame(tree: rru.UrdfTree) -> str:
+    """The frame world-coordinate overlays hang in: the envs place the URDF root at the origin."""
+    return tree.root_link().name
+
+
+def robot_view(name: str, reach: float, contents=("+ /**",)) -> rrb.Spatial3DView:
+    """A 3-D view framed on an arm of the given reach (m), seen from the front right, slightly above."""
+    r = max(float(reach), 0.2)
+    return rrb.Spatial3DView(
+        origin="/",
+        contents=list(contents),
+        name=name,
+        eye_controls=rrb.EyeControls3D(position=[0.9 * r, -0.78 * r, 0.72 * r], look_target=[0.1 * r, 0, 0.38 * r]),
+    )
+
+
+# --- matrices ----------------------------------------------------------------------------------------
+def short_names(names) -> list[str]:
+    """Joint names without their shared prefix (``lbr_iiwa_joint_3`` → ``joint_3``)."""
+    names = list(names)
+    prefix = os.path.commonprefix(names) if len(names) > 1 else ""
+    cut = prefix.rfind("_") + 1 if "_" in prefix else 0
+    return [n[cut:] or n for n in names]
+
+
+def heatmap_png(m: np.ndarray, names, title: str, vmax: float) -> bytes:
+    """A labelled heatmap (joint names on both axes, values in the cells) as PNG bytes, on ±vmax."""
     n = len(names)
-    short = [nm.replace("lbr_iiwa_", "") for nm in names]
-    fig, ax = plt.subplots(figsize=(1.0 + 0.75 * n, 0.8 + 0.65 * n), dpi=90)
-    im = ax.imshow(m, cmap="coolwarm", vmin=-1, vmax=1)
-    ax.set_xticks(range(n), short, rotation=60, ha="right", fontsize=7)
-    ax.set_yticks(range(n), short, fontsize=7)
-    for i in range(n):
-        for j in range(n):
-            ax.text(j, i, f"{m[i, j]:.2f}", ha="center", va="center", fontsize=6)
+    fig, ax = plt.subplots(figsize=(1.3 + 0.62 * n, 1.0 + 0.55 * n), dpi=HEATMAP_DPI)
+    im = ax.imshow(m, cmap="coolwarm", vmin=-vmax, vmax=vmax)
+    labels = short_names(names)
+    ax.set_xticks(range(n), labels, rotation=45, ha="right", fontsize=7)
+    ax.set_yticks(range(n), labels, fontsize=7)
+    ax.set_xlabel("j", fontsize=7)
+    ax.set_ylabel("i", fontsize=7)
+    if n <= 12:
+        for i in range(n):
+            for j in range(n):
+                ax.text(j, i, f"{m[i, j]:.2f}", ha="center", va="center", fontsize=6)
     ax.set_title(title, fontsize=9)
     fig.colorbar(im, ax=ax, fraction=0.046)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     plt.close(fig)
-    buf.seek(0)
-    return plt.imread(buf)[:, :, :3]
+    return buf.getvalue()
 
 
-def log_matrix(rec: rr.RecordingStream, path: str, m: np.ndarray, static: bool = False) -> None:
-    rec.log(path, rr.Tensor(np.asarray(m, dtype=np.float64), dim_names=["joint_i", "joint_j"]), static=static)
+def log_matrix(rec: rr.RecordingStream, path: str, m: np.ndarray, vmax: float | None = None, static=False) -> None:
+    """An (i, j) tensor; ``vmax`` fixes a shared, symmetric colour range so matrices compare."""
+    m = np.asarray(m, dtype=np.float64)
+    rng = None if vmax is None else [-vmax, vmax]
+    rec.log(path, rr.Tensor(m, dim_names=["i", "j"], value_range=rng), static=static)
 
 
-def log_urdf(rec: rr.RecordingStream, urdf: Path, package_dirs: tuple[Path, ...] = ()) -> rru.UrdfTree:
-    """Log the robot model once (static), resolving ``package://`` URIs via ROS_PACKAGE_PATH."""
-    if package_dirs:
-        os.environ["ROS_PACKAGE_PATH"] = os.pathsep.join(str(p) for p in package_dirs)
-    rec.log_file_from_path(urdf, static=True)
-    return rru.UrdfTree.from_file_path(urdf)
+def matrix_view(origin: str, name: str) -> rrb.TensorView:
+    return rrb.TensorView(origin=origin, name=name, slice_selection=ROW_I_COL_J,
+                          scalar_mapping=rrb.TensorScalarMapping(colormap="turbo"))
+
+
+# --- the prior ---------------------------------------------------------------------------------------
+def prior_blueprint(prior: StructuralPrior) -> rrb.Blueprint:
+    heat = [rrb.Spatial2DView(origin=f"prior/heatmap/{k}", name=f"{k}: {t}") for k, t in MATRICES.items()]
+    raw = [matrix_view(f"prior/{k}", f"{k} (tensor)") for k in MATRICES]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            robot_view("robot and chain at q_ref", prior.workspace_scale, ["+ /**", "- /prior/**"]),
+            rrb.Vertical(
+                rrb.Tabs(rrb.Grid(*heat, name="heatmaps"), rrb.Grid(*raw, name="tensors")),
+                rrb.Horizontal(
+                    rrb.TextDocumentView(origin="prior/joints", name="joints"),
+                    rrb.BarChartView(origin="prior/w", name="node weights w"),
+                ),
+                row_shares=[3, 1],
+            ),
+            column_shares=[2, 3],
+        ),
+        rrb.TimePanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+    )
 
 
 def log_prior_recording(prior: StructuralPrior, path: str | Path) -> None:
     """`structprior build ... --rerun PRIOR.rrd`."""
-    rec = open_recording(path, "prior")
+    rec = open_recording(path, "prior", prior_blueprint(prior))
     names = prior.joint_names
-    rec.log(
-        "prior/joints",
-        rr.TextDocument(
-            "| # | joint | type | r ° | l mm | w |\n|---|---|---|---|---|---|\n"
-            + "\n".join(
-                f"| {i + 1} | {n} | {prior.joint_types[i]} | {prior.r[i]:.1f} | {prior.l[i] * 1000:.1f} "
-                f"| {prior.w[i]:.2f} |"
-                for i, n in enumerate(names)
-            ),
-            media_type="text/markdown",
-        ),
-        static=True,
-    )
+    rec.log("prior/joints", rr.TextDocument(_joint_table(prior), media_type="text/markdown"), static=True)
+    vmax = max(float(np.abs(getattr(prior, k)).max()) for k in MATRICES) or 1.0
     for key, title in MATRICES.items():
         m = getattr(prior, key)
-        log_matrix(rec, f"prior/{key}", m, static=True)
-        rec.log(f"prior/heatmap/{key}", rr.Image(heatmap_png(m, names, f"{key}: {title}")), static=True)
+        log_matrix(rec, f"prior/{key}", m, vmax, static=True)
+        png = heatmap_png(m, names, f"{key}: {title}", vmax)
+        rec.log(f"prior/heatmap/{key}", rr.EncodedImage(contents=png, media_type="image/png"), static=True)
     rec.log("prior/w", rr.BarChart(prior.w), static=True)
-    origins = prior.origins
-    rec.log(
-        "chain/joint_origins",
-        rr.Points3D(origins[:-1], labels=list(names), radii=0.015, colors=[230, 120, 30]),
-        static=True,
-    )
-    rec.log("chain/ee", rr.Points3D(origins[-1:], labels=[prior.source.get("ee", "ee")], radii=0.015), static=True)
-    rec.log("chain/links", rr.LineStrips3D([origins], radii=0.004), static=True)
     urdf = Path(prior.source.get("urdf", ""))
+    frame = prior.source.get("base") or "world"
     if urdf.is_file():
         spec, _ = resolve_robot(str(urdf))  # the registry's spec when the URDF is a registered robot's
-        log_urdf(rec, urdf, spec.package_dirs if spec else robots.find_package_dirs(urdf))
+        tree = log_urdf(rec, urdf, spec.package_dirs if spec else robots.find_package_dirs(urdf))
+        log_pose(rec, tree, names, prior.source.get("q_ref", np.zeros(prior.n)))  # the chain was measured at q_ref: show the arm there
+    origins = prior.origins
+    on_base = rr.CoordinateFrame(frame)
+    rec.log("chain/joint_origins", rr.Points3D(origins[:-1], labels=list(names), radii=0.015,
+                                               colors=COLORS["chain"]), on_base, static=True)
+    rec.log("chain/ee", rr.Points3D(origins[-1:], labels=[prior.source.get("ee", "ee")], radii=0.015),
+            on_base, static=True)
+    rec.log("chain/links", rr.LineStrips3D([origins], radii=0.004, colors=COLORS["chain"]), on_base, static=True)
     rec.flush()
     del rec
 
 
-def log_biases(rec: rr.RecordingStream, actor: torch.nn.Module) -> None:
+def _joint_table(prior: StructuralPrior) -> str:
+    rows = [
+        f"| {i + 1} | {n} | {prior.joint_types[i]} | {prior.r[i]:.1f} | {prior.l[i] * 1000:.1f} | {prior.w[i]:.2f} |"
+        for i, n in enumerate(prior.joint_names)
+    ]
+    return "| # | joint | type | r ° | l mm | w |\n|---|---|---|---|---|---|\n" + "\n".join(rows)
+
+
+# --- GT internals ------------------------------------------------------------------------------------
+def gt_shape(actor) -> tuple[int, int]:
+    """(layers, heads) of a GT actor's structural biases; (0, 0) for actors without them."""
+    if actor is None or not hasattr(actor, "biases"):
+        return 0, 0
+    return len(actor.biases), int(actor.biases[0].alpha.numel())
+
+
+def log_biases(rec: rr.RecordingStream, actor: torch.nn.Module, static: bool = False) -> None:
     """Every layer's and head's B_h = α_h P + tanh(Δ_h), and α_h, at the current time."""
     with torch.no_grad():
         for layer, mod in enumerate(actor.biases):
             B = mod().cpu().numpy()
             for h in range(B.shape[0]):
-                log_matrix(rec, f"bias/layer{layer}/head{h}", B[h])
-                rec.log(f"bias/layer{layer}/alpha/head{h}", rr.Scalars(float(mod.alpha[h])))
+                log_matrix(rec, f"bias/layer{layer}/head{h}", B[h], static=static)
+                if not static:
+                    rec.log(f"bias/layer{layer}/alpha/head{h}", rr.Scalars(float(mod.alpha[h])))
 
 
-def log_rollout(rec, env, episode, tree: rru.UrdfTree, actor: torch.nn.Module | None = None) -> dict:
-    """A recorded episode (:class:`EpisodeRecorder`) on the ``control_step`` timeline; returns its metrics."""
+def bias_grid(layers: int, heads: int) -> rrb.Grid:
+    return rrb.Grid(
+        *[matrix_view(f"bias/layer{l}/head{h}", f"B layer {l} head {h}") for l in range(layers) for h in range(heads)],
+        grid_columns=heads, name="structural biases B_h",
+    )
+
+
+def attention_grid(layers: int, heads: int) -> rrb.Grid:
+    return rrb.Grid(
+        *[matrix_view(f"attention/layer{l}/head{h}", f"attention layer {l} head {h}")
+          for l in range(layers) for h in range(heads)],
+        grid_columns=heads, name="attention (row i attends to column j)",
+    )
+
+
+# --- rollouts ----------------------------------------------------------------------------------------
+def log_rollout(rec, env, episode, tree: rru.UrdfTree, actor=None, prefix: str = "rollout", t0: int = 0) -> dict:
+    """A recorded episode (:class:`EpisodeRecorder`) at ``control_step`` t0, t0+1, …; returns its metrics.
+
+    Overlays go under ``prefix`` in the robot's root frame; target and reference are logged at the
+    first step so they show from the start; the subtree is cleared one step after the episode.
+    """
     arr = episode.arrays()
     seen = arr["obs"][:-1]  # the observations the policy acted on
-    joints = [tree.get_joint_by_name(n) for n in env.chain.names]
+    frame = rr.CoordinateFrame(root_frame(tree))
     p0, goal = arr["p_ee"][0], arr["goal"]
-    rec.log("rollout/target", rr.Points3D([goal], radii=0.02, colors=[40, 200, 60]))
-    rec.log("rollout/reference", rr.LineStrips3D([[p0, goal]], radii=0.003, colors=[120, 120, 255]))
-    maps = None
-    if actor is not None and hasattr(actor, "biases") and len(seen):
-        with torch.no_grad():  # one batched pass over the whole episode, not one call per step
-            obs = torch.as_tensor(seen, device=next(actor.parameters()).device)
-            _, layer_maps = actor.encode(obs, return_attention=True)
-        maps = [m.cpu().numpy() for m in layer_maps]  # each (T, H, N, N)
+    maps = _attention(actor, seen)
+    for name in OVERLAYS:  # static frames: the entities sit in the robot's frame at every time
+        rec.log(f"{prefix}/{name}", frame, static=True)
     for k, q in enumerate(arr["q"]):
-        rec.set_time("control_step", sequence=k)
-        for j, qi in zip(joints, q):
-            rec.log("transforms", j.compute_transform(float(qi), clamp=False))
-        rec.log("rollout/ee_path", rr.LineStrips3D([arr["p_ee"][: k + 1]], radii=0.004, colors=[255, 80, 40]))
-        rec.log("rollout/p_ref", rr.Points3D([arr["p_ref"][k]], radii=0.01, colors=[120, 120, 255]))
+        rec.set_time(CONTROL, sequence=t0 + k)
+        if k == 0:
+            rec.log(f"{prefix}/target", rr.Points3D([goal], radii=0.02, colors=COLORS["target"]))
+            rec.log(f"{prefix}/reference", rr.LineStrips3D([[p0, goal]], radii=0.003, colors=COLORS["reference"]))
+        log_pose(rec, tree, env.chain.names, q)
+        rec.log(f"{prefix}/ee_path", rr.LineStrips3D([arr["p_ee"][: k + 1]], radii=0.004, colors=COLORS["ee"]))
+        rec.log(f"{prefix}/p_ref", rr.Points3D([arr["p_ref"][k]], radii=0.01, colors=COLORS["reference"]))
         if maps is not None and k < len(seen):
             for layer, m in enumerate(maps):
-                rec.log(f"rollout/attention/layer{layer}", rr.Tensor(m[k], dim_names=["head", "i", "j"]))
-    rec.reset_time()
+                for h in range(m.shape[1]):
+                    rec.log(f"attention/layer{layer}/head{h}", rr.Tensor(m[k, h], dim_names=["i", "j"],
+                                                                         value_range=[0.0, 1.0]))
+    rec.set_time(CONTROL, sequence=t0 + len(arr["q"]))
+    rec.log(prefix, rr.Clear(recursive=True))
     return episode.metrics()
 
 
+def _attention(actor, seen: np.ndarray) -> list[np.ndarray] | None:
+    if actor is None or not hasattr(actor, "biases") or not len(seen):
+        return None
+    with torch.no_grad():  # one batched pass over the whole episode, not one call per step
+        obs = torch.as_tensor(seen, device=next(actor.parameters()).device)
+        _, layer_maps = actor.encode(obs, return_attention=True)
+    return [m.cpu().numpy() for m in layer_maps]  # each (T, H, N, N)
+
+
+def episode_length(env) -> int:
+    """Control steps per episode plus one (the initial state): the stride between episodes on CONTROL."""
+    return int(env.cfg.episode_steps) + 1
+
+
+# --- training ----------------------------------------------------------------------------------------
+EVAL_METRICS = ("success", "rmse", "max_deviation")
+TRAIN_SCALARS = ("return", "critic_loss", "actor_loss")
+
+
+def training_blueprint(reach: float, layers: int, heads: int) -> rrb.Blueprint:
+    plots = [rrb.TimeSeriesView(origin=f"train/{k}", name=k) for k in TRAIN_SCALARS]
+    plots += [rrb.TimeSeriesView(origin=f"eval/{k}", name=f"held-out {k} (policy vs DLS)") for k in EVAL_METRICS]
+    plots += [rrb.TimeSeriesView(origin=f"bias/layer{l}/alpha", name=f"α_h layer {l}") for l in range(layers)]
+    right = [rrb.Grid(*plots, name="training")]
+    if layers:
+        right.append(rrb.Tabs(bias_grid(layers, heads), attention_grid(layers, heads)))
+    robot = robot_view("evaluation rollouts", reach, ["+ /**", "- /train/**", "- /eval/**", "- /bias/**",
+                                                       "- /attention/**"])
+    return rrb.Blueprint(
+        rrb.Horizontal(robot, rrb.Vertical(*right, row_shares=[3, 2][: len(right)]), column_shares=[2, 3]),
+        rrb.TimePanel(timeline=STEP, state="expanded"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+    )
+
+
 class TrainingRecorder:
-    """`train --rerun`: recording.rrd in the run directory (recording_from_STEP.rrd after a resume)."""
+    """`train --rerun`: recording.rrd in the run directory (recording_from_STEP.rrd after a resume).
+
+    Evaluation e's rollout is ``rollouts/eval_STEP`` on ``control_step`` e·(T+1)…; the DLS
+    controller's held-out metrics are logged beside the policy's at every evaluation.
+    """
 
     def __init__(self, run_dir: Path, cfg):
         self.run_dir, self.cfg = run_dir, cfg
         self.rec = None
         self.tree = None
+        self.dls: dict | None = None
+        self.evaluations = 0
 
     def _open(self, step: int, trainer) -> None:
         name = "recording.rrd" if step == 0 else f"recording_from_{step}.rrd"
-        self.rec = open_recording(self.run_dir / name, f"train_{self.cfg.actor}_{self.cfg.robot}")
+        layers, heads = gt_shape(trainer.agent.actor)
+        reach = float(np.sum(trainer.eval_env.chain.link_lengths))
+        bp = training_blueprint(reach, layers, heads)
+        self.rec = open_recording(self.run_dir / name, f"train_{self.cfg.actor}_{self.cfg.robot}", bp)
         spec = trainer.spec
         self.tree = log_urdf(self.rec, spec.urdf, spec.package_dirs)
+        self.dls = _dls_metrics(trainer)
 
     def start(self, trainer) -> None:
         self._open(trainer.step, trainer)
+        if hasattr(trainer.agent.actor, "biases"):  # B_h from the first step on, not only after an evaluation
+            self.rec.set_time(STEP, sequence=trainer.step)
+            log_biases(self.rec, trainer.agent.actor)
 
     def scalars(self, step: int, row: dict) -> None:
-        self.rec.set_time("step", sequence=step)
-        for k in ("return", "critic_loss", "actor_loss"):
+        self.rec.set_time(STEP, sequence=step)
+        for k in TRAIN_SCALARS:
             if k in row:
                 self.rec.log(f"train/{k}", rr.Scalars(float(row[k])))
 
     def evaluation(self, step: int, trainer, row: dict, episode) -> None:
         rec = self.rec
-        rec.set_time("step", sequence=step)
-        for k in ("success", "rmse", "max_deviation"):
-            rec.log(f"eval/{k}", rr.Scalars(float(row[k])))
+        rec.set_time(STEP, sequence=step)
+        for k in EVAL_METRICS:
+            rec.log(f"eval/{k}/policy", rr.Scalars(float(row[k])))
+            if self.dls is not None:
+                rec.log(f"eval/{k}/dls", rr.Scalars(self.dls[k]))
         actor = trainer.agent.actor
         if hasattr(actor, "biases"):
             log_biases(rec, actor)
-        log_rollout(rec, trainer.eval_env, episode, self.tree, actor)
-        rec.set_time("step", sequence=step)
+        t0 = self.evaluations * episode_length(trainer.eval_env)
+        log_rollout(rec, trainer.eval_env, episode, self.tree, actor, f"rollouts/eval_{step:09d}", t0)
+        self.evaluations += 1
+        rec.set_time(STEP, sequence=step)
 
     def close(self) -> None:
         if self.rec is not None:
@@ -189,27 +372,66 @@ class TrainingRecorder:
             self.rec = None
 
 
+def _dls_metrics(trainer) -> dict | None:
+    """The DLS controller's mean held-out metrics (the reference line); None if it cannot run."""
+    from envs.dls import DLSController
+    from envs.evaluation import run_episodes, summarize
+
+    env = trainer.eval_env
+    episodes = max(1, int(getattr(trainer.cfg, "eval_episodes", 1)))
+    summary = summarize(r.metrics() for r in run_episodes(env, DLSController.for_env(env), episodes))
+    return {k: summary[k]["mean"] for k in EVAL_METRICS}
+
+
+# --- inspect -----------------------------------------------------------------------------------------
+def inspect_blueprint(reach: float, layers: int, heads: int) -> rrb.Blueprint:
+    robot = robot_view("rollouts", reach, ["+ /**", "- /bias/**", "- /attention/**", "- /metrics"])
+    parts = [rrb.TextDocumentView(origin="metrics", name="episodes")]
+    if layers:
+        parts = [attention_grid(layers, heads), bias_grid(layers, heads), *parts]
+    right = rrb.Vertical(*parts, row_shares=[3, 3, 1][-len(parts):])
+    return rrb.Blueprint(
+        rrb.Horizontal(robot, right, column_shares=[3, 2] if layers else [4, 1]),
+        rrb.TimePanel(timeline=CONTROL, state="expanded", play_state="playing", loop_mode="all"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+    )
+
+
 def inspect_recording(
     policy, actor, spec: robots.RobotSpec, out: str | Path, episodes: int = 1, task=None
 ) -> list[dict]:
-    """`structprior inspect`: rollouts (one per ``episode`` time) and, for GT actors, the biases."""
+    """`structprior inspect`: episode e under ``episodes/episode_e``, played on ``control_step``."""
     from envs import TrackingEnv
     from envs.evaluation import HELD_OUT_SEED, run_episode
 
-    rec = open_recording(out, f"inspect_{spec.name}")
-    tree = log_urdf(rec, spec.urdf, spec.package_dirs)
-    if actor is not None and hasattr(actor, "biases"):
-        log_biases(rec, actor)
     env = TrackingEnv(spec, task)
+    layers, heads = gt_shape(actor)
+    rec = open_recording(out, f"inspect_{spec.name}", inspect_blueprint(float(np.sum(env.chain.link_lengths)),
+                                                                        layers, heads))
+    tree = log_urdf(rec, spec.urdf, spec.package_dirs)
+    if layers:
+        log_biases(rec, actor, static=True)  # a saved policy's biases are fixed: visible at any time
     rows = []
-    for e in range(episodes):
-        rec.set_time("episode", sequence=e)
-        rows.append(log_rollout(rec, env, run_episode(env, policy, HELD_OUT_SEED + e), tree, actor))
-    env.close()
+    try:
+        for e in range(episodes):
+            ep = run_episode(env, policy, HELD_OUT_SEED + e)
+            rows.append(log_rollout(rec, env, ep, tree, actor, f"episodes/episode_{e}", e * episode_length(env)))
+    finally:
+        env.close()
+    rec.log("metrics", rr.TextDocument(_episode_table(rows), media_type="text/markdown"), static=True)
     rec.flush()
     return rows
 
 
+def _episode_table(rows: list[dict]) -> str:
+    lines = ["| episode | success | RMSE mm | max dev mm |", "|---|---|---|---|"]
+    lines += [f"| {i} | {m['success']:.0f} | {m['rmse'] * 1000:.1f} | {m['max_deviation'] * 1000:.1f} |"
+              for i, m in enumerate(rows)]
+    return "\n".join(lines)
+
+
+# --- reading back ------------------------------------------------------------------------------------
 def read_recording(path: str | Path) -> dict[str, list]:
     """entity path → list of its chunks' record batches, via rerun-sdk's RrdReader."""
     from rerun.chunk import RrdReader
@@ -218,6 +440,63 @@ def read_recording(path: str | Path) -> dict[str, list]:
     for chunk in RrdReader(str(path)).stream():
         out[chunk.entity_path].append(chunk.to_record_batch())
     return dict(out)
+
+
+def read_blueprint(path: str | Path) -> dict:
+    """The default blueprint: ``{"views": [{kind, name, origin, contents[, slice]}], "timeline": str | None}``.
+
+    ``slice`` (tensor views): ``{"width": dim, "height": dim}``, the dimensions shown across and down.
+    """
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(path))
+    stores = reader.blueprints()
+    views: dict[str, dict] = defaultdict(dict)
+    timeline = None
+    for chunk in reader.stream(store=stores[0]) if stores else ():
+        ent, rb = chunk.entity_path, chunk.to_record_batch()
+        if ent == "/time_panel" and "TimePanelBlueprint:timeline" in rb.schema.names:
+            timeline = rb.column("TimePanelBlueprint:timeline").to_pylist()[-1][0]
+        if not ent.startswith("/view/"):
+            continue
+        view = views[ent.split("/")[2]]
+        for axis in ("width", "height"):  # which tensor dimension runs across / down
+            col = f"TensorSliceSelection:{axis}"
+            if col in rb.schema.names:
+                view.setdefault("slice", {})[axis] = rb.column(col).to_pylist()[-1][0]["dimension"]
+        for col, name in _VIEW_FIELDS.items():
+            vals = [v for v in rb.column(col).to_pylist() if v] if col in rb.schema.names else []
+            if vals:
+                view[name] = vals[-1] if name == "contents" else vals[-1][0]
+    return {"views": list(views.values()), "timeline": timeline}
+
+
+_VIEW_FIELDS = {
+    "ViewBlueprint:class_identifier": "kind",
+    "ViewBlueprint:display_name": "name",
+    "ViewBlueprint:space_origin": "origin",
+    "ViewContents:query": "contents",
+}
+
+
+def columns(batches: list) -> set[str]:
+    """Every column name (components and timelines) an entity's chunks carry."""
+    return {n for rb in batches for n in rb.schema.names}
+
+
+def frames(batches: list) -> set[str]:
+    """The coordinate frames an entity is placed in (its ``CoordinateFrame`` values)."""
+    out = set()
+    for rb in batches:
+        if "CoordinateFrame:frame" in rb.schema.names:
+            out |= {v[0] for v in rb.column("CoordinateFrame:frame").to_pylist() if v}
+    return out
+
+
+def sequence_range(batches: list, timeline: str) -> tuple[int, int] | None:
+    """(first, last) value of ``timeline`` over an entity's rows; None if it is not on that timeline."""
+    vals = [v for rb in batches if timeline in rb.schema.names for v in rb.column(timeline).to_pylist()]
+    return (min(vals), max(vals)) if vals else None
 
 
 def tensor_values(batches: list) -> list[np.ndarray]:
