@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 from collections import defaultdict
 from pathlib import Path
 
@@ -38,10 +37,8 @@ import rerun.urdf as rru  # noqa: E402
 import torch  # noqa: E402
 
 import robots  # noqa: E402
-from lxml import etree  # noqa: E402
-
 from structprior.prior import StructuralPrior  # noqa: E402
-from structprior.urdf import check_urdf_xml, read_urdf_bytes  # noqa: E402
+from structprior.urdf import mesh_safe_urdf  # noqa: E402
 from tools.common import resolve_robot  # noqa: E402
 
 MATRICES = {"D": "path distance", "C": "range coupling", "S": "symmetry", "P": "P = C − D + S"}
@@ -66,21 +63,12 @@ def open_recording(path: str | Path, name: str, blueprint: rrb.Blueprint | None 
 def log_urdf(rec: rr.RecordingStream, urdf: Path, package_dirs: tuple[Path, ...] = ()) -> rru.UrdfTree:
     """Log the robot's visual model once (static) and return its tree for joint transforms.
 
-    What is logged is a copy of the URDF without ``<collision>`` elements (collision meshes z-fight
-    with the visual ones and double the recording's size), mesh paths made absolute.
+    What is logged is the copy :func:`structprior.urdf.mesh_safe_urdf` makes: no ``<collision>``
+    elements (collision meshes z-fight with the visual ones and double the recording's size), and
+    only mesh files inside the URDF's folder or its package folders, as absolute paths; one warning
+    line names any other (``../../etc/passwd``, ``/dev/zero``, a link out of the tree), never read.
     """
-    if package_dirs:
-        os.environ["ROS_PACKAGE_PATH"] = os.pathsep.join(str(p) for p in package_dirs)
-    root = check_urdf_xml(read_urdf_bytes(urdf), source=str(urdf))
-    for el in list(root.iter("collision")):
-        el.getparent().remove(el)
-    for mesh in root.iter("mesh"):
-        name = mesh.get("filename", "")
-        if "://" not in name:
-            mesh.set("filename", str((Path(urdf).parent / name).resolve()))
-    with tempfile.TemporaryDirectory() as tmp:
-        copy = Path(tmp) / Path(urdf).name
-        copy.write_bytes(etree.tostring(root))
+    with mesh_safe_urdf(urdf, package_dirs, visual_only=True) as copy:
         tree = rru.UrdfTree.from_file_path(copy)
         tree.log_urdf_to_recording(rec)
     return tree
@@ -149,7 +137,7 @@ def log_matrix(rec: rr.RecordingStream, path: str, m: np.ndarray, vmax: float | 
 
 
 def matrix_view(origin: str, name: str) -> rrb.TensorView:
-    return rrb.TensorView(origin=origin, name=name, slice_selection=ROW_I_COL_J,
+    return rrb.TensorView(origin=origin, name=name, slice_selection=ROW_I_COL_J, view_fit="FillKeepAspectRatio",
                           scalar_mapping=rrb.TensorScalarMapping(colormap="turbo"))
 
 
@@ -234,14 +222,14 @@ def log_biases(rec: rr.RecordingStream, actor: torch.nn.Module, static: bool = F
 
 def bias_grid(layers: int, heads: int) -> rrb.Grid:
     return rrb.Grid(
-        *[matrix_view(f"bias/layer{l}/head{h}", f"B layer {l} head {h}") for l in range(layers) for h in range(heads)],
+        *[matrix_view(f"bias/layer{l}/head{h}", f"B l{l} h{h}") for l in range(layers) for h in range(heads)],
         grid_columns=heads, name="structural biases B_h",
     )
 
 
 def attention_grid(layers: int, heads: int) -> rrb.Grid:
     return rrb.Grid(
-        *[matrix_view(f"attention/layer{l}/head{h}", f"attention layer {l} head {h}")
+        *[matrix_view(f"attention/layer{l}/head{h}", f"attn l{l} h{h}")
           for l in range(layers) for h in range(heads)],
         grid_columns=heads, name="attention (row i attends to column j)",
     )
@@ -253,28 +241,33 @@ def log_rollout(rec, env, episode, tree: rru.UrdfTree, actor=None, prefix: str =
 
     Overlays go under ``prefix`` in the robot's root frame; target and reference are logged at the
     first step so they show from the start; the subtree is cleared one step after the episode.
+    Per-step poses and paths go out as columns (one ``send_columns`` per entity, not a row per step).
     """
     arr = episode.arrays()
     seen = arr["obs"][:-1]  # the observations the policy acted on
+    steps = len(arr["q"])
+    times = [rr.TimeColumn(CONTROL, sequence=np.arange(t0, t0 + steps))]
     frame = rr.CoordinateFrame(root_frame(tree))
     p0, goal = arr["p_ee"][0], arr["goal"]
-    maps = _attention(actor, seen)
     for name in OVERLAYS:  # static frames: the entities sit in the robot's frame at every time
         rec.log(f"{prefix}/{name}", frame, static=True)
-    for k, q in enumerate(arr["q"]):
+    rec.set_time(CONTROL, sequence=t0)
+    rec.log(f"{prefix}/target", rr.Points3D([goal], radii=0.02, colors=COLORS["target"]))
+    rec.log(f"{prefix}/reference", rr.LineStrips3D([[p0, goal]], radii=0.003, colors=COLORS["reference"]))
+    for j, name in enumerate(env.chain.names):
+        rec.send_columns("transforms", times, tree.get_joint_by_name(name).compute_transform_columns(
+            arr["q"][:, j].tolist(), clamp=False))
+    rec.send_columns(f"{prefix}/ee_path", times, rr.LineStrips3D.columns(
+        strips=[arr["p_ee"][: k + 1] for k in range(steps)]))
+    rec.send_columns(f"{prefix}/p_ref", times, rr.Points3D.columns(positions=arr["p_ref"][:steps]))
+    rec.log(f"{prefix}/ee_path", rr.LineStrips3D.from_fields(radii=0.004, colors=COLORS["ee"]), static=True)
+    rec.log(f"{prefix}/p_ref", rr.Points3D.from_fields(radii=0.01, colors=COLORS["reference"]), static=True)
+    for k, step_maps in enumerate(zip(*(_attention(actor, seen) or ()))):  # Tensors cannot go as columns
         rec.set_time(CONTROL, sequence=t0 + k)
-        if k == 0:
-            rec.log(f"{prefix}/target", rr.Points3D([goal], radii=0.02, colors=COLORS["target"]))
-            rec.log(f"{prefix}/reference", rr.LineStrips3D([[p0, goal]], radii=0.003, colors=COLORS["reference"]))
-        log_pose(rec, tree, env.chain.names, q)
-        rec.log(f"{prefix}/ee_path", rr.LineStrips3D([arr["p_ee"][: k + 1]], radii=0.004, colors=COLORS["ee"]))
-        rec.log(f"{prefix}/p_ref", rr.Points3D([arr["p_ref"][k]], radii=0.01, colors=COLORS["reference"]))
-        if maps is not None and k < len(seen):
-            for layer, m in enumerate(maps):
-                for h in range(m.shape[1]):
-                    rec.log(f"attention/layer{layer}/head{h}", rr.Tensor(m[k, h], dim_names=["i", "j"],
-                                                                         value_range=[0.0, 1.0]))
-    rec.set_time(CONTROL, sequence=t0 + len(arr["q"]))
+        for layer, m in enumerate(step_maps):
+            for h in range(m.shape[0]):
+                rec.log(f"attention/layer{layer}/head{h}", rr.Tensor(m[h], dim_names=["i", "j"], value_range=[0, 1]))
+    rec.set_time(CONTROL, sequence=t0 + steps)
     rec.log(prefix, rr.Clear(recursive=True))
     return episode.metrics()
 
@@ -300,7 +293,7 @@ TRAIN_SCALARS = ("return", "critic_loss", "actor_loss")
 
 def training_blueprint(reach: float, layers: int, heads: int) -> rrb.Blueprint:
     plots = [rrb.TimeSeriesView(origin=f"train/{k}", name=k) for k in TRAIN_SCALARS]
-    plots += [rrb.TimeSeriesView(origin=f"eval/{k}", name=f"held-out {k} (policy vs DLS)") for k in EVAL_METRICS]
+    plots += [rrb.TimeSeriesView(origin=f"eval/{k}", name=f"{k} (policy, DLS)") for k in EVAL_METRICS]
     plots += [rrb.TimeSeriesView(origin=f"bias/layer{l}/alpha", name=f"α_h layer {l}") for l in range(layers)]
     right = [rrb.Grid(*plots, name="training")]
     if layers:
@@ -309,7 +302,7 @@ def training_blueprint(reach: float, layers: int, heads: int) -> rrb.Blueprint:
                                                        "- /attention/**"])
     return rrb.Blueprint(
         rrb.Horizontal(robot, rrb.Vertical(*right, row_shares=[3, 2][: len(right)]), column_shares=[2, 3]),
-        rrb.TimePanel(timeline=STEP, state="expanded"),
+        rrb.TimePanel(timeline=STEP, state="expanded", play_state="following"),  # opens at the newest step
         rrb.SelectionPanel(state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
     )
