@@ -1,20 +1,97 @@
 """Typed, immutable configs of the networks (Table 1) and of TD3 (Table 2); defaults = the paper's.
 
-The run presets that combine them with a task and a robot live in ``tools.config``.
+Every config checks itself when it is made (``__post_init__``), whatever made it: a preset, a
+``--set`` override, or a ``config.json`` read back on resume (hand-edited files are untrusted too).
+:func:`check_fields` is the one checker: each field must have the type of its default (an integral
+float such as ``1e5`` becomes an int) and lie in its :class:`Range`. The run presets that combine
+these with a task and a robot live in ``tools.config``.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
+
+from structprior.errors import StructPriorError
 
 
 def build_dataclass(cls, d: dict):
     """``cls(**d)`` that names unknown fields instead of a TypeError."""
+    if not isinstance(d, dict):
+        raise StructPriorError(f"{cls.__name__} must be a JSON object of fields, got {type(d).__name__}")
     known = {f.name for f in fields(cls)}
     unknown = set(d) - known
     if unknown:
-        raise ValueError(f"unknown {cls.__name__} fields: {', '.join(sorted(unknown))}")
+        raise StructPriorError(f"unknown {cls.__name__} fields: {', '.join(sorted(map(str, unknown)))}")
     return cls(**d)
+
+
+@dataclass(frozen=True)
+class Range:
+    """Allowed values of a number: ``lo ≤ v ≤ hi`` (``<`` where open); None = unbounded."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+
+    def holds(self, v: float) -> bool:
+        above = self.lo is None or (v > self.lo if self.lo_open else v >= self.lo)
+        return above and (self.hi is None or v <= self.hi)
+
+    def text(self) -> str:
+        lo = None if self.lo is None else f"{'>' if self.lo_open else '≥'} {_num(self.lo)}"
+        hi = None if self.hi is None else f"≤ {_num(self.hi)}"
+        return " and ".join(p for p in (lo, hi) if p)
+
+
+def _num(v: float) -> str:
+    return str(int(v)) if float(v).is_integer() else f"{v:g}"
+
+
+POSITIVE = Range(0, lo_open=True)
+NON_NEGATIVE = Range(0)
+COUNT = Range(1)  # an integer count: 1, 2, …
+
+
+def coerce(value, kind: type, name: str):
+    """``value`` as a ``kind`` (bool, int, float or str), or one line saying what ``name`` must be."""
+    if kind is bool:
+        if isinstance(value, bool):
+            return value
+        raise StructPriorError(f"{name} must be true or false, got {value!r}")
+    if kind is str:
+        if isinstance(value, str):
+            return value
+        raise StructPriorError(f"{name} must be a string, got {value!r}")
+    # bool is an int subclass in Python; `--set num_envs=true` is a mistake, not 1
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise StructPriorError(f"{name} must be {'an integer' if kind is int else 'a number'}, got {value!r}")
+    if not math.isfinite(value):
+        raise StructPriorError(f"{name} must be a finite number, got {value!r}")
+    if kind is int:
+        if float(value) != int(value):
+            raise StructPriorError(f"{name} must be an integer, got {value!r}")
+        return int(value)
+    return float(value)
+
+
+def check_fields(obj, ranges: dict[str, Range], prefix: str = "") -> None:
+    """Type-check (and coerce, in place) every field of the frozen dataclass ``obj`` that has a
+    bool/int/float/str default, then check ``ranges``; raise one line naming ``prefix + field``."""
+    for f in fields(obj):
+        kind = type(f.default)
+        if kind not in (bool, int, float, str):
+            continue
+        name = prefix + f.name
+        value = coerce(getattr(obj, f.name), kind, name)
+        rule = ranges.get(f.name)
+        if rule is not None and not rule.holds(value):
+            raise StructPriorError(f"{name} must be {rule.text()}, got {value!r}")
+        object.__setattr__(obj, f.name, value)  # frozen: the coerced value replaces the given one
+
+
+WIDTH = Range(1, 8192)  # wider networks do not fit memory in any sensible run
+DEPTH = Range(1, 64)
 
 
 @dataclass(frozen=True)
@@ -30,6 +107,15 @@ class NetConfig:
     layers: int = 2
     head_hidden: int = 256
     critic_hidden: int = 256
+
+    def __post_init__(self):
+        depth = {"gnn_layers", "layers"}
+        check_fields(self, {f.name: DEPTH if f.name in depth else WIDTH for f in fields(self)}, "net.")
+        if self.d_model % self.heads:
+            raise StructPriorError(
+                f"net.d_model ({self.d_model}) must be a multiple of net.heads ({self.heads}): "
+                "each attention head takes d_model / heads features"
+            )
 
 
 @dataclass(frozen=True)
@@ -53,3 +139,27 @@ class TD3Config:
     grad_clip: float = 1.0
     train_every: int = 1  # env steps per update round (PyBullet)
     updates_per_round: int = 1  # updates per round; with the kinematic twin: per vector step
+
+    def __post_init__(self):
+        check_fields(self, TD3_RANGES, "td3.")
+
+
+TD3_RANGES = {
+    "total_steps": Range(1, 10**12),
+    "warmup_steps": Range(0, 10**12),
+    "batch_size": Range(1, 2**20),
+    "buffer_size": Range(1, 10**9),
+    "actor_lr": Range(0, 1, lo_open=True),
+    "critic_lr": Range(0, 1, lo_open=True),
+    "gamma": Range(0, 1),
+    "tau": Range(0, 1, lo_open=True),
+    "policy_delay": COUNT,
+    "exploration_noise": NON_NEGATIVE,
+    "policy_noise": NON_NEGATIVE,
+    "noise_clip": NON_NEGATIVE,
+    "action_reg": NON_NEGATIVE,
+    "preact_reg": NON_NEGATIVE,
+    "grad_clip": POSITIVE,
+    "train_every": COUNT,
+    "updates_per_round": Range(1, 10**4),
+}

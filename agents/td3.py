@@ -15,6 +15,7 @@ bootstraps through truncations. Gradients are clipped to norm 1.0 on actor and c
 from __future__ import annotations
 
 import copy
+import math
 
 import torch
 import torch.nn.functional as F
@@ -129,9 +130,76 @@ class TD3:
         }
 
     def load_state_dict(self, d: dict) -> None:
-        for k in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
+        """Load a saved state; one that does not fit these networks is refused before any is loaded."""
+        self.check_state_dict(d)
+        for k in NETWORKS + OPTIMISERS:
             getattr(self, k).load_state_dict(d[k])
-        self.critic_updates = int(d["critic_updates"])
+        self.critic_updates = d["critic_updates"]
+
+    def check_state_dict(self, d) -> None:
+        """ValueError naming the first entry of ``d`` (a checkpoint's, untrusted) that this agent
+        could not use: a missing network, a weight or Adam moment of another shape, a bogus count."""
+        if not isinstance(d, dict):
+            raise ValueError(f"agent state is a {type(d).__name__}, not a mapping")
+        missing = [k for k in (*NETWORKS, *OPTIMISERS, "critic_updates") if k not in d]
+        if missing:
+            raise ValueError(f"agent state has no {', '.join(missing)}")
+        for k in NETWORKS:
+            _check_tensors(d[k], getattr(self, k).state_dict(), f"agent.{k}")
+        for k, params in zip(OPTIMISERS, (self.actor_params, self.critic_params)):
+            _check_adam(d[k], getattr(self, k).state_dict(), params, f"agent.{k}")
+        if type(d["critic_updates"]) is not int or d["critic_updates"] < 0:
+            raise ValueError(f"agent.critic_updates must be a count, got {d['critic_updates']!r}")
+
+
+NETWORKS = ("actor", "critic", "actor_target", "critic_target")
+OPTIMISERS = ("actor_opt", "critic_opt")
+
+
+def _check_tensors(sd, ref: dict, where: str) -> None:
+    """``sd`` has exactly ``ref``'s keys, each a tensor of the same shape and dtype."""
+    if not isinstance(sd, dict) or set(sd) != set(ref):
+        raise ValueError(f"{where} holds other weights than this network's")
+    for k, r in ref.items():
+        v = sd[k]
+        if not isinstance(v, torch.Tensor) or v.shape != r.shape or v.dtype != r.dtype:
+            got = tuple(v.shape) if isinstance(v, torch.Tensor) else type(v).__name__
+            raise ValueError(f"{where}.{k} is {got}; this network needs {r.dtype} {tuple(r.shape)}")
+
+
+def _group_value_ok(key: str, v, ref) -> bool:
+    """An optimiser hyper-parameter of the type this optimiser uses, finite, and a positive lr."""
+    floats = [x for x in (v if isinstance(v, tuple) else (v,)) if isinstance(x, float)]
+    same = type(v) is type(ref) and (not isinstance(v, tuple) or len(v) == len(ref))
+    return same and all(math.isfinite(x) for x in floats) and (key != "lr" or v > 0)
+
+
+def _check_adam(sd, ref: dict, params: list[torch.Tensor], where: str) -> None:
+    """An Adam state dict that fits ``params``: torch checks neither moment shapes nor group values,
+    and a fused step on a moment of the wrong size corrupts memory."""
+    if not (isinstance(sd, dict) and isinstance(sd.get("state"), dict) and isinstance(sd.get("param_groups"), list)):
+        raise ValueError(f"{where} is not an optimiser state")
+    if len(sd["param_groups"]) != len(ref["param_groups"]):
+        raise ValueError(f"{where} has {len(sd['param_groups'])} parameter groups, this optimiser 1")
+    for group, ref_group in zip(sd["param_groups"], ref["param_groups"]):
+        if not isinstance(group, dict) or set(group) != set(ref_group) or group["params"] != ref_group["params"]:
+            raise ValueError(f"{where} has a parameter group of another optimiser")
+        for k, r in ref_group.items():
+            if not _group_value_ok(k, group[k], r):
+                raise ValueError(f"{where} hyper-parameter {k} is {group[k]!r}; expected a {type(r).__name__}")
+    for i, st in sd["state"].items():
+        if type(i) is not int or not 0 <= i < len(params):
+            raise ValueError(f"{where} has state for parameter {i!r}, which this network does not have")
+        p = params[i]
+        if not isinstance(st, dict) or set(st) != {"step", "exp_avg", "exp_avg_sq"}:
+            raise ValueError(f"{where} state of parameter {i} is not Adam's (step, exp_avg, exp_avg_sq)")
+        for k in ("exp_avg", "exp_avg_sq"):
+            m = st[k]
+            if not isinstance(m, torch.Tensor) or m.shape != p.shape or m.dtype != p.dtype:
+                got = tuple(m.shape) if isinstance(m, torch.Tensor) else type(m).__name__
+                raise ValueError(f"{where} {k} of parameter {i} is {got}; the parameter is {tuple(p.shape)}")
+        if not isinstance(st["step"], torch.Tensor) or st["step"].numel() != 1 or float(st["step"]) < 0:
+            raise ValueError(f"{where} step of parameter {i} is not a count")
 
 
 @torch.no_grad()

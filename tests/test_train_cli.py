@@ -108,8 +108,9 @@ def test_bad_runs_and_checkpoints(tmp_path, capsys):
     half = tmp_path / "half"
     half.mkdir()
     (half / "config.json").write_text("{}")
-    assert "no checkpoint.pt yet" in _err(capsys, ["--resume", str(half)])
-    assert "exists" in _err(capsys, ["--out", str(half), "--steps", "10"])
+    assert "not a valid run config" in _err(capsys, ["--resume", str(half)])
+    (half / "notes.txt").write_text("mine")  # not a run directory: never reused as one
+    assert "did not write" in _err(capsys, ["--out", str(half), "--steps", "10"])
     assert (half / "config.json").read_text() == "{}"  # nothing overwritten
     assert "no checkpoint" in _err(capsys, [str(tmp_path / "nope")], evaluate_main)
 

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from agents import ReplayBuffer
+from structprior.errors import StructPriorError
 from tools.config import preset
 from tools.trainer import Trainer
 
@@ -194,3 +195,44 @@ def test_run_config_round_trips_through_json():
     cfg = preset("quick", task_variant="paper", w_goal=0.5, actor_lr=3e-4, num_envs=8)
     back = RunConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
     assert back == cfg and back.task.w_goal == 0.5 and back.td3.actor_lr == 3e-4
+
+
+@pytest.mark.parametrize("anytime", [False, True])
+def test_run_stops_at_exactly_the_steps_asked_for(tmp_path, monkeypatch, anytime):
+    """202 steps with 4 envs and 10-step episodes: the last vector step stores 2 of its 4
+    transitions, and a PyBullet-like env saves at 202 with its cut episodes closed (obs None)."""
+    trainer, env, *_ = make(tmp_path, total=202)
+    env.checkpoint_anytime = anytime
+    saved = []
+    monkeypatch.setattr(trainer, "save", lambda: saved.append((trainer.step, trainer.payload()["loop"]["mid_episode"])))
+    trainer.train()
+    assert trainer.step == 202 and trainer.buffer.size == 202
+    assert saved[-1] == (202, anytime)  # the twin may continue mid-episode; PyBullet starts new episodes
+    assert read_steps(tmp_path / "metrics.jsonl")[-1] == 202
+
+
+def _cut_checkpoint(tmp_path):
+    cut, *_ = make(tmp_path, total=120)
+    cut.train()
+    return torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+
+
+@pytest.mark.parametrize(
+    "edit, words",
+    [
+        (lambda ck: ck.pop("buffer"), "no buffer"),
+        (lambda ck: ck.update(step=-1), "step"),
+        (lambda ck: ck.update(torch_rng=torch.zeros(3, dtype=torch.uint8)), "torch_rng"),
+        (lambda ck: ck["buffer"].update(size=7), "buffer.size"),
+        (lambda ck: ck["buffer"].update(s=torch.zeros(120, D + 1)), "buffer.s"),
+        (lambda ck: ck["loop"].update(returns=torch.zeros(9)), "loop.returns"),
+        (lambda ck: ck["env"].update(steps="many"), "env.steps"),
+    ],
+)
+def test_restore_refuses_a_checkpoint_that_does_not_fit_before_loading_any(tmp_path, edit, words):
+    ck = _cut_checkpoint(tmp_path)
+    edit(ck)
+    again, env, agent, _ = make(tmp_path, total=200)
+    with pytest.raises(StructPriorError, match=words):
+        again.restore(ck)
+    assert again.step == 0 and agent.updates == 0 and again.buffer.size == 0  # nothing was loaded

@@ -19,13 +19,31 @@ resolved value.
 
 from __future__ import annotations
 
+import re
 from dataclasses import asdict, dataclass, field, fields, replace
 
-from agents.config import NetConfig, TD3Config, build_dataclass
+from agents.actors import ACTORS
+from agents.config import COUNT, NetConfig, Range, TD3Config, build_dataclass, check_fields
 from envs.task import TaskConfig, make_task
 from structprior.errors import StructPriorError
+from structprior.prior import PRESETS as PRIOR_PRESETS
 
 SIMS = ("pybullet", "kinematic")
+PRESET_NAMES = ("paper", "quick")
+DEVICE = re.compile(r"cpu|cuda(:\d+)?")
+RUN_RANGES = {
+    "seed": Range(0, 2**63 - 1),  # numpy's SeedSequence takes no negative seeds
+    "num_envs": Range(1, 4096),
+    "eval_every": COUNT,
+    "eval_episodes": Range(1, 10_000),
+    "checkpoint_every": COUNT,
+}
+CHOICES = {
+    "actor": tuple(ACTORS),
+    "preset": PRESET_NAMES,
+    "sim": SIMS,
+    "prior": ("auto", *PRIOR_PRESETS),
+}
 
 
 @dataclass(frozen=True)
@@ -48,22 +66,36 @@ class RunConfig:
     robot_spec: dict | None = None  # the resolved RobotSpec (RobotSpec.to_dict), filled when a run is made
 
     def __post_init__(self):
-        if self.sim not in SIMS:
-            raise StructPriorError(f"unknown sim '{self.sim}'; known: {', '.join(SIMS)}")
-        for name in ("num_envs", "eval_every", "eval_episodes", "checkpoint_every"):
-            if not (isinstance(getattr(self, name), int) and getattr(self, name) > 0):
-                raise StructPriorError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        """Every field checked here, however the config was made (preset, --set, config.json)."""
+        check_fields(self, RUN_RANGES)
+        for name, known in CHOICES.items():
+            if getattr(self, name) not in known:
+                raise StructPriorError(f"unknown {name} '{getattr(self, name)}'; known: {', '.join(known)}")
+        if not self.robot:
+            raise StructPriorError("robot is empty; give a registered robot name or a URDF path")
+        if not DEVICE.fullmatch(self.device):
+            raise StructPriorError(f"unknown device '{self.device}'; use cpu, cuda or cuda:N")
+        for name, cls in (("net", NetConfig), ("td3", TD3Config), ("task", TaskConfig)):
+            if not isinstance(getattr(self, name), cls):
+                raise StructPriorError(f"{name} must be a {cls.__name__}, got {type(getattr(self, name)).__name__}")
+        if self.robot_spec is not None and not isinstance(self.robot_spec, dict):
+            raise StructPriorError(f"robot_spec must be a JSON object, got {type(self.robot_spec).__name__}")
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> RunConfig:
+        if not isinstance(d, dict):
+            raise StructPriorError(f"a run config is a JSON object, got {type(d).__name__}")
         d = dict(d)
+        missing = [k for k in ("net", "td3", "task") if not isinstance(d.get(k), dict)]
+        if missing:
+            raise StructPriorError(f"the {', '.join(missing)} section is missing or not a JSON object")
         sub = {
             "net": build_dataclass(NetConfig, d.pop("net")),
             "td3": build_dataclass(TD3Config, d.pop("td3")),
-            "task": TaskConfig.from_dict(d.pop("task")),
+            "task": TaskConfig.from_dict(d.pop("task")),  # TaskConfig checks its own fields
         }
         return build_dataclass(cls, d | sub)
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 import torch
@@ -20,24 +21,23 @@ from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
 from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
-from tools.checkpoint import load_checkpoint, resolve_checkpoint
+from tools.checkpoint import first_line, load_checkpoint, resolve_checkpoint
 from tools.common import run_cli
 from tools.config import RunConfig
 
 
 def load_policy(path: str) -> tuple[ActorPolicy, RunConfig, dict]:
-    """Rebuild the actor of a checkpoint (untrusted input: weights-only load, shapes checked)."""
+    """Rebuild the actor of a checkpoint (untrusted input: digest, finite values, config, shapes checked)."""
     ck = load_checkpoint(path)
     try:
         cfg = RunConfig.from_dict(ck["config"])
+        robots.RobotSpec.from_dict(cfg.robot_spec)
         prior = StructuralPrior.from_dict(ck["prior"], where=f"{path} (prior)")
         layout = ObsLayout.from_dict(ck["layout"])
         actor = make_actor(cfg.actor, prior, cfg.net, float(ck["a_max"]), layout)
         actor.load_state_dict(ck["agent"]["actor"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        if isinstance(exc, StructPriorError):
-            raise
-        raise StructPriorError(f"{path} does not hold a usable actor ({str(exc).splitlines()[0]})") from None
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:  # StructPriorError included: name the file
+        raise StructPriorError(f"{path} does not hold a usable actor ({first_line(exc)})") from None
     return ActorPolicy(actor), cfg, ck
 
 
@@ -67,10 +67,13 @@ def parser() -> argparse.ArgumentParser:
 
 def _main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    if args.episodes <= 0:
-        raise StructPriorError(f"--episodes must be positive, got {args.episodes}")
+    if not 1 <= args.episodes <= 10_000:
+        raise StructPriorError(f"--episodes must be between 1 and 10000, got {args.episodes}")
     if args.run == "dls":
         return evaluate_dls(args)
+    path = resolve_checkpoint(args.run).parent / "evaluation.json"
+    if os.path.lexists(path) and not path.is_file():  # checked before minutes of evaluation, not after
+        raise StructPriorError(f"{path} is not a regular file, and evaluate writes its results there; move it away")
     policy, cfg, ck = load_policy(args.run)
     if args.robot is not None and args.robot != cfg.robot:
         raise StructPriorError(
@@ -95,7 +98,6 @@ def _main(argv: list[str] | None = None) -> int:
             print(f"\nσ_q = {sigma:.2f} rad\n{format_table(sub)}")
         out["stability"] = {n: {str(s): v for s, v in study[n].items()} for n in study}
     env.close()
-    path = resolve_checkpoint(args.run).parent / "evaluation.json"
     atomic_write_text(path, json.dumps(out, indent=1))
     print(f"\nwrote {path}")
     return 0

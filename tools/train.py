@@ -2,10 +2,17 @@
 
 Run directory: config.json (the full resolved config: robot spec, task, networks, TD3, schedule),
 prior.json, reference.json (the DLS controller on the same held-out targets), metrics.jsonl (one
-line per evaluation), episodes.jsonl (one line per vector step in which episodes ended) and
-checkpoint.pt. Checkpoints are atomic; SIGINT/SIGTERM saves one at the next checkpointable step
-(PyBullet: when the running episodes end; a second signal stops at once and keeps the last one).
-``--resume DIR`` continues exactly (see ``tools.trainer``).
+line per evaluation), episodes.jsonl (one line per vector step in which episodes ended),
+checkpoint.pt (with a sha256 digest) and .train.lock. Checkpoints are atomic; SIGINT/SIGTERM saves
+one at the next checkpointable step (PyBullet: when the running episodes end; a second signal stops
+at once and keeps the last one). ``--resume DIR`` continues exactly (see ``tools.trainer``).
+
+Every config, from flags, ``--set`` or a resumed config.json, is checked whole before the run
+directory is created or changed, and so is a checkpoint (digest, finite values, every shape).
+One `train` at a time writes a directory (``tools.checkpoint.run_lock``). A directory whose run
+stopped before its first checkpoint is the same run not yet started: ``--out`` with it starts it
+afresh, ``--resume`` trains it from step 0 with its config.json. On resume, torn log lines a kill
+left are dropped and temp files of interrupted writes removed.
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ import argparse
 import json
 import os
 import signal
+import stat
 import sys
 import time
 from dataclasses import replace
@@ -21,25 +29,47 @@ from pathlib import Path
 
 import torch
 
+import robots
 from agents.actors import ACTORS
 from envs.task import TASKS
 from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
-from tools.checkpoint import CHECKPOINT_NAME, load_checkpoint
+from tools.checkpoint import (
+    CHECKPOINT_NAME,
+    LOCK_NAME,
+    first_line,
+    is_leftover,
+    load_checkpoint,
+    remove_leftovers,
+    run_lock,
+)
 from tools.common import run_cli
 from tools.config import PRESETS, SIMS, RunConfig, preset, split_overrides
-from tools.trainer import Trainer, build_trainer, resolve_config, truncate_jsonl
+from tools.trainer import Trainer, build_trainer, read_reference, resolve_config, truncate_jsonl
+
+# what `train` writes into a run directory (one holding only these may be reused: claim_new_run)
+RUN_FILES = ("config.json", "prior.json", "reference.json", "metrics.jsonl", "episodes.jsonl", "evaluation.json")
+LOGS = ("metrics.jsonl", "episodes.jsonl")
+# options that make a run's config; --resume takes its config from config.json instead
+CONFIG_FLAGS = ("preset", "task", "seed", "out", "sim", "num_envs", "updates_per_step", "warmup", "batch_size",
+                "eval_every", "eval_episodes", "checkpoint_every", "set", "compile")  # fmt: skip
 
 
 def pick_device(name: str) -> str:
     if name == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
-    if name == "cuda" and not torch.cuda.is_available():
-        raise StructPriorError("--device cuda asked for, but this torch sees no CUDA device; use --device cpu")
+    check_device(name)
     return name
 
 
-def install_signal_handlers(trainer: Trainer) -> None:
+def check_device(device: str) -> None:
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise StructPriorError(f"device {device} asked for, but this torch sees no CUDA device; use cpu")
+
+
+def install_signal_handlers(trainer: Trainer) -> dict:
+    """SIGINT/SIGTERM: checkpoint at the next checkpointable step. Returns the handlers replaced."""
+
     def handler(signum, frame):
         if trainer.stop_requested:
             raise KeyboardInterrupt  # second signal: stop now, the last checkpoint stays
@@ -50,8 +80,7 @@ def install_signal_handlers(trainer: Trainer) -> None:
             file=sys.stderr,
         )
 
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+    return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
 
 
 def set_threads(threads: int | None) -> None:
@@ -60,29 +89,34 @@ def set_threads(threads: int | None) -> None:
     if threads is None and (os.cpu_count() or 1) <= 2:
         threads = 1
     if threads is not None:
-        if threads <= 0:
-            raise StructPriorError(f"--threads must be positive, got {threads}")
+        if not 1 <= threads <= 1024:
+            raise StructPriorError(f"--threads must be between 1 and 1024, got {threads}")
         torch.set_num_threads(threads)
 
 
 def parse_sets(items: list[str]) -> dict:
-    """``--set actor_lr=1e-3 --set task.w_goal=0.5 --set robot.home=[...]``: any config field, JSON-typed."""
+    """``--set actor_lr=1e-3 --set task.w_goal=0.5 --set robot.home=[...]``: any config field, JSON-typed
+    (a value that is not JSON stays a string; the config's own checks then name what it must be)."""
     out = {}
     for item in items or []:
         key, sep, value = item.partition("=")
-        if not sep:
+        if not sep or not key.strip():
             raise StructPriorError(f"--set takes KEY=VALUE, got '{item}'")
         try:
             out[key.strip()] = json.loads(value)
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, RecursionError):
             out[key.strip()] = value
     return out
 
 
-def new_run(args) -> tuple[RunConfig, Path]:
-    over = {"robot": args.robot, "actor": args.actor, "seed": args.seed, "device": pick_device(args.device)}
-    over |= {"sim": args.sim, "num_envs": args.num_envs, "compile": args.compile}
+# --- a new run: config first, then the directory ------------------------------------------------------
+def new_config(args) -> RunConfig:
+    """The run's whole config from the flags and --set, checked, before any file is touched."""
+    args.robot, args.actor = args.robot or "iiwa", args.actor or "gt"
+    over = {"robot": args.robot, "actor": args.actor, "device": pick_device(args.device or "auto")}
+    over |= {"sim": args.sim or "pybullet", "num_envs": args.num_envs or 1, "compile": args.compile}
     flags = {
+        "seed": "seed",
         "updates_per_step": "updates_per_round",
         "eval_every": "eval_every",
         "eval_episodes": "eval_episodes",
@@ -94,74 +128,185 @@ def new_run(args) -> tuple[RunConfig, Path]:
     over |= {key: getattr(args, flag) for flag, key in flags.items() if getattr(args, flag) is not None}
     over |= parse_sets(args.set)
     robot_over = split_overrides(over)[2]
-    cfg = preset(args.preset, args.task, **{k: v for k, v in over.items() if not k.startswith("robot.")})
+    cfg = preset(args.preset or "quick", args.task, **{k: v for k, v in over.items() if not k.startswith("robot.")})
+    check_device(cfg.device)
     try:
-        cfg = resolve_config(cfg, robot_over)
+        return resolve_config(cfg, robot_over)
     except (TypeError, ValueError) as exc:
         if isinstance(exc, StructPriorError):
             raise
         raise StructPriorError(f"robot '{cfg.robot}' cannot become a task: {exc}") from None
+
+
+def default_out(cfg: RunConfig) -> Path:
     task = "" if cfg.task.variant == "paper" else f"_{cfg.task.variant}"
-    run_dir = Path(args.out or f"runs/{cfg.robot_spec['name']}_{cfg.actor}_{cfg.preset}{task}_seed{cfg.seed}")
-    if run_dir.exists() and any(run_dir.iterdir()):
-        raise StructPriorError(f"run directory {run_dir} exists; continue it with --resume {run_dir} or pick --out")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(run_dir / "config.json", json.dumps(cfg.to_dict(), indent=1))
-    return cfg, run_dir
+    return Path(f"runs/{cfg.robot_spec['name']}_{cfg.actor}_{cfg.preset}{task}_seed{cfg.seed}")
 
 
-def resumed_run(args) -> tuple[RunConfig, Path, dict]:
-    run_dir = Path(args.resume)
-    if not (run_dir / "config.json").is_file():
-        raise StructPriorError(f"{run_dir} is not a run directory (no config.json); start a run with --out")
-    if not (run_dir / CHECKPOINT_NAME).is_file():
-        raise StructPriorError(
-            f"{run_dir} has no {CHECKPOINT_NAME} yet (stopped before its first checkpoint); "
-            "start a new run with --out NEWDIR"
-        )
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISREG, "a regular file"), (stat.S_ISCHR, "a device"), (stat.S_ISBLK, "a device"),
+                       (stat.S_ISFIFO, "a named pipe"), (stat.S_ISSOCK, "a socket")):  # fmt: skip
+        if test(mode):
+            return name
+    return "not a directory"
+
+
+def make_out_dir(run_dir: Path) -> None:
+    """Create ``--out`` (a directory), or say in one line why it cannot be one."""
+    for parent in reversed(run_dir.absolute().parents):  # a file on the way: name it, not ENOTDIR
+        if parent.exists() and not parent.is_dir():
+            raise StructPriorError(f"--out {run_dir} lies under {parent}, which is a file, not a folder")
     try:
-        cfg = RunConfig.from_dict(json.loads((run_dir / "config.json").read_text()))
-    except (ValueError, KeyError, TypeError) as exc:
-        raise StructPriorError(f"{run_dir}/config.json is not a valid run config ({exc})") from None
+        st = os.stat(run_dir)
+    except FileNotFoundError:
+        st = None
+        if os.path.islink(run_dir):
+            raise StructPriorError(f"--out {run_dir} is a symlink to nothing; give a directory path") from None
+    except OSError as exc:
+        raise StructPriorError(f"--out {run_dir}: cannot use it ({exc.strerror}); give a directory path") from None
+    if st is not None and not stat.S_ISDIR(st.st_mode):
+        raise StructPriorError(f"--out {run_dir} is {_kind(st.st_mode)}; a run directory is a folder: pick another")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StructPriorError(f"cannot create run directory {run_dir}: {exc.strerror}; pick another --out") from None
+
+
+def claim_new_run(run_dir: Path) -> None:
+    """Under the lock: an empty directory, or one a run left before its first checkpoint (nothing
+    in it is worth keeping: the same command writes it all again), becomes the new run's."""
+    entries = sorted(os.listdir(run_dir))
+    if CHECKPOINT_NAME in entries:
+        raise StructPriorError(
+            f"run directory {run_dir} holds a checkpoint; continue it with --resume {run_dir}, or pick another --out"
+        )
+
+    def ours(name: str) -> bool:
+        p = run_dir / name
+        return (
+            name == LOCK_NAME
+            or is_leftover(name)
+            or ((name in RUN_FILES or name.endswith(".rrd")) and p.is_file() and not p.is_symlink())
+        )
+
+    foreign = [e for e in entries if not ours(e)]
+    if foreign and foreign[0] in RUN_FILES:
+        raise StructPriorError(f"{run_dir / foreign[0]} is not a regular file; remove it or pick another --out")
+    if foreign:
+        more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+        raise StructPriorError(f"{run_dir} holds '{foreign[0]}'{more}, which `train` did not write; pick another --out")
+    stale = [e for e in entries if e in RUN_FILES or e.endswith(".rrd")]
+    if stale:
+        print(f"train: note: {run_dir} has no checkpoint (its run stopped before one); starting it afresh",
+              file=sys.stderr)  # fmt: skip
+        for name in stale:
+            (run_dir / name).unlink()
+
+
+# --- resuming: config.json and the checkpoint, checked before anything is written ----------------------
+def check_resume_flags(args) -> None:
+    given = [f"--{f.replace('_', '-')}" for f in CONFIG_FLAGS if getattr(args, f) not in (None, False)]
+    if given:
+        raise StructPriorError(
+            f"--resume continues {args.resume} with its config.json, which {given[0]} cannot change "
+            "(only --steps can); start a new run with --out for other settings"
+        )
+
+
+def read_run_config(run_dir: Path) -> RunConfig:
+    """A run's config.json, checked like any config (a hand-edited file is untrusted input)."""
+    path = run_dir / "config.json"
+    try:
+        if path.stat().st_size > 10 * 2**20:
+            raise StructPriorError(f"{path} is over 10 MiB: not a run config")
+        cfg = RunConfig.from_dict(json.loads(path.read_text()))
+        if cfg.robot_spec is None or cfg.prior == "auto":
+            raise StructPriorError("robot_spec or prior is not resolved")
+        robots.RobotSpec.from_dict(cfg.robot_spec)
+    except OSError as exc:
+        raise StructPriorError(f"cannot read {path}: {exc.strerror}") from None
+    except (ValueError, KeyError, TypeError, RecursionError) as exc:
+        raise StructPriorError(
+            f"{path} is not a valid run config ({first_line(exc)}); fix it, or start a new run with --out"
+        ) from None
+    return cfg
+
+
+def resumed_run(args, run_dir: Path) -> tuple[RunConfig, dict | None]:
+    """(config, checkpoint) of the run in ``run_dir``; checkpoint None: it has none yet (it stopped
+    before the first one), so it trains from step 0 with its config.json — the same run again."""
+    cfg = read_run_config(run_dir)
     for name in ("robot", "actor"):
         given = getattr(args, name)
         if given is not None and given != getattr(cfg, name):
             raise StructPriorError(f"{run_dir} is a run of {name} '{getattr(cfg, name)}', not '{given}'")
-    ck = load_checkpoint(run_dir, robot=cfg.robot, actor=cfg.actor)
+    if args.device is not None and pick_device(args.device) != cfg.device:
+        raise StructPriorError(f"{run_dir} trains on {cfg.device}; a run continues on its own device (drop --device)")
+    check_device(cfg.device)
+    ck_path = run_dir / CHECKPOINT_NAME
+    ck = load_checkpoint(run_dir, robot=cfg.robot, actor=cfg.actor) if os.path.lexists(ck_path) else None
+    at = ck["step"] if ck is not None and type(ck.get("step")) is int else 0
     if args.steps is not None:
+        if args.steps < at:
+            raise StructPriorError(f"{run_dir} is at step {at} already; --steps is the run's total, give at least {at}")
         cfg = replace(cfg, td3=replace(cfg.td3, total_steps=args.steps))
-        atomic_write_text(run_dir / "config.json", json.dumps(cfg.to_dict(), indent=1))
-    return cfg, run_dir, ck
+    if ck is None:
+        print(f"train: note: {run_dir} has no checkpoint yet; training it from step 0 with its config.json",
+              file=sys.stderr)  # fmt: skip
+    return cfg, ck
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="train", description="Train an actor with TD3 on the tracking task.")
-    p.add_argument("--robot", default=None, help="registered robot name or path to a serial-arm URDF (default iiwa)")
-    p.add_argument("--actor", choices=list(ACTORS), default=None, help="default gt")
-    p.add_argument("--preset", choices=list(PRESETS), default="quick")
-    p.add_argument("--task", choices=list(TASKS), default=None, help="task variant (default: the preset's, paper)")
-    p.add_argument("--steps", type=int, help="total environment steps")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", help="run directory (default runs/ROBOT_ACTOR_PRESET[_TASK]_seedS)")
-    p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint")
-    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
-    p.add_argument("--sim", choices=list(SIMS), default="pybullet", help="training simulator")
-    p.add_argument("--num-envs", type=int, default=1, help="envs stepped together (twin copies or PyBullet envs)")
-    p.add_argument(
-        "--threads", type=int, help="torch CPU threads (default: 1 on machines with ≤ 2 cores, else torch's default)"
-    )
-    p.add_argument("--compile", action="store_true", help="torch.compile the networks (slow start; see README)")
-    p.add_argument(
-        "--updates-per-step", type=int, help="TD3 updates per update round (one round per train_every transitions)"
-    )
-    p.add_argument("--warmup", type=int, help="uniform-random warm-up steps")
-    p.add_argument("--batch-size", type=int)
-    p.add_argument("--eval-every", type=int)
-    p.add_argument("--eval-episodes", type=int)
-    p.add_argument("--checkpoint-every", type=int)
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field (repeatable)")
-    p.add_argument("--rerun", action="store_true", help="also write a Rerun recording into the run directory")
-    return p
+# --- the run ------------------------------------------------------------------------------------------
+def open_run(args) -> tuple[RunConfig | None, Path]:
+    """The config and directory of a new run, or (None, DIR) for ``--resume DIR``, whose config is
+    read under the lock; nothing is written yet (a new run's directory is only created)."""
+    if not args.resume:
+        if args.out == "":
+            raise StructPriorError("--out is empty; give a directory path")
+        cfg = new_config(args)
+        run_dir = Path(args.out) if args.out else default_out(cfg)
+        make_out_dir(run_dir)
+        return cfg, run_dir
+    check_resume_flags(args)
+    run_dir = Path(args.resume)
+    config = run_dir / "config.json"
+    if not os.path.lexists(config):
+        raise StructPriorError(f"{run_dir} is not a run directory (no config.json); start a run with --out")
+    if not config.is_file():
+        raise StructPriorError(f"{config} is not a regular file; a run directory holds its config as a file")
+    return None, run_dir
+
+
+def start(args, cfg: RunConfig, run_dir: Path, ck: dict | None) -> Trainer:
+    """Build the trainer and restore ``ck`` — every check passed — then write the run's files."""
+    trainer = build_trainer(cfg, run_dir)
+    try:
+        if ck is not None:
+            try:
+                trainer.restore(ck)
+            except StructPriorError as exc:
+                raise StructPriorError(
+                    f"{run_dir / CHECKPOINT_NAME} does not fit {run_dir / 'config.json'}: {exc}; "
+                    "restore a copy of either, or start a new run"
+                ) from None
+        # from here on the run directory is written; nothing above changed it
+        if ck is None or ck["config"] != cfg.to_dict():
+            atomic_write_text(run_dir / "config.json", json.dumps(cfg.to_dict(), indent=1))
+        for log in LOGS:
+            if dropped := truncate_jsonl(run_dir / log, trainer.step):
+                print(f"train: note: dropped {dropped} torn or invalid line(s) of {run_dir / log}", file=sys.stderr)
+        if ck is None:
+            trainer.prior.save(run_dir / "prior.json")
+        else:
+            print(f"resuming {run_dir} at step {trainer.step}")
+        if args.rerun:
+            from tools.viz import TrainingRecorder
+
+            trainer.logger = TrainingRecorder(run_dir, cfg)
+    except BaseException:
+        trainer.close()
+        raise
+    return trainer
 
 
 def _main(argv: list[str] | None = None) -> int:
@@ -180,43 +325,71 @@ def _main(argv: list[str] | None = None) -> int:
         if v is not None and v <= 0 and not (name == "warmup" and v == 0):
             raise StructPriorError(f"--{name.replace('_', '-')} must be positive, got {v}")
     set_threads(args.threads)
-    if args.resume:
-        cfg, run_dir, ck = resumed_run(args)
-    else:
-        args.robot, args.actor = args.robot or "iiwa", args.actor or "gt"
-        cfg, run_dir = new_run(args)
-        ck = None
-    logger = None
-    if args.rerun:
-        from tools.viz import TrainingRecorder
+    cfg, run_dir = open_run(args)
+    with run_lock(run_dir):  # one writer per run directory; the kernel releases it if we die
+        if args.resume:
+            cfg, ck = resumed_run(args, run_dir)
+        else:
+            claim_new_run(run_dir)
+            ck = None
+        remove_leftovers(run_dir)
+        trainer = start(args, cfg, run_dir, ck)
+        return train(trainer, cfg, run_dir)
 
-        logger = TrainingRecorder(run_dir, cfg)
-    trainer = build_trainer(cfg, run_dir, logger)
-    if ck is not None:
-        trainer.restore(ck)
-        truncate_jsonl(run_dir / "metrics.jsonl", trainer.step)
-        truncate_jsonl(run_dir / "episodes.jsonl", trainer.step)
-        print(f"resuming {run_dir} at step {trainer.step}", file=sys.stderr)
-    else:
-        trainer.prior.save(run_dir / "prior.json")
-    install_signal_handlers(trainer)
+
+def train(trainer: Trainer, cfg: RunConfig, run_dir: Path) -> int:
+    old_handlers = install_signal_handlers(trainer)
     t0 = time.perf_counter()
     try:
         trainer.train()
     finally:
         trainer.close()
+        for sig, h in old_handlers.items():
+            signal.signal(sig, h)
     wall = time.perf_counter() - t0
     if trainer.stop_requested and trainer.step < cfg.td3.total_steps:
         print(f"stopped at step {trainer.step}; continue with: train --resume {run_dir}", file=sys.stderr)
         return 130
-    ref = json.loads((run_dir / "reference.json").read_text())
-    ev = trainer.last_eval
+    ref = read_reference(run_dir) or {}
+    ev, nan = trainer.last_eval, {"mean": float("nan")}
     print(
         f"done: {run_dir}  steps {trainer.step}  wall {wall:.0f} s  success {ev.get('success', float('nan')):.2f}  "
-        f"RMSE {ev.get('rmse', float('nan')):.4f} m  (DLS: success {ref['success']['mean']:.2f}, "
-        f"RMSE {ref['rmse']['mean']:.4f} m)"
+        f"RMSE {ev.get('rmse', float('nan')):.4f} m  (DLS: success {ref.get('success', nan)['mean']:.2f}, "
+        f"RMSE {ref.get('rmse', nan)['mean']:.4f} m)"
     )
     return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="train", description="Train an actor with TD3 on the tracking task.")
+    p.add_argument("--robot", default=None, help="registered robot name or path to a serial-arm URDF (default iiwa)")
+    p.add_argument("--actor", choices=list(ACTORS), default=None, help="default gt")
+    p.add_argument("--preset", choices=list(PRESETS), default=None, help="default quick")
+    p.add_argument("--task", choices=list(TASKS), default=None, help="task variant (default: the preset's, paper)")
+    p.add_argument("--steps", type=int, help="total environment steps")
+    p.add_argument("--seed", type=int, default=None, help="default 0")
+    p.add_argument("--out", help="run directory (default runs/ROBOT_ACTOR_PRESET[_TASK]_seedS)")
+    p.add_argument(
+        "--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint (with --steps: a new total)"
+    )
+    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="default auto")
+    p.add_argument("--sim", choices=list(SIMS), default=None, help="training simulator (default pybullet)")
+    p.add_argument("--num-envs", type=int, help="envs stepped together (twin copies or PyBullet envs; default 1)")
+    p.add_argument(
+        "--threads", type=int, help="torch CPU threads (default: 1 on machines with ≤ 2 cores, else torch's default)"
+    )
+    p.add_argument("--compile", action="store_true", help="torch.compile the networks (slow start; see README)")
+    p.add_argument(
+        "--updates-per-step", type=int, help="TD3 updates per update round (one round per train_every transitions)"
+    )
+    p.add_argument("--warmup", type=int, help="uniform-random warm-up steps")
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--eval-every", type=int)
+    p.add_argument("--eval-episodes", type=int)
+    p.add_argument("--checkpoint-every", type=int)
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field (repeatable)")
+    p.add_argument("--rerun", action="store_true", help="also write a Rerun recording into the run directory")
+    return p
 
 
 main = run_cli(_main, "train")

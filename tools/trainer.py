@@ -11,11 +11,17 @@ The loop, per vector step of E envs (``step`` counts real transitions, k ≤ E p
 5. when every env's episode has just ended, checkpoint if one is due and reset all envs (the
    twin may also checkpoint mid-episode, ``env.checkpoint_anytime``).
 
+A run ends at exactly ``total_steps``: the last vector step stores only the transitions there is
+room for, and a PyBullet run that reaches its total mid-episode ends those episodes there (a
+later ``--resume --steps N`` starts new ones).
+
 Next-step autoreset (Gymnasium's convention): an env whose episode ended on one step is reset by
 the next, which returns its first observation; the loop tracks that mask itself (``autoreset``) and
 stores no transition for it. A run killed at any moment and resumed from its last checkpoint ends
 bit-identical to an uninterrupted one (same device): the checkpoint holds networks, optimisers,
-buffer, every random state, the loop's own state and the env's (:mod:`envs.vector`).
+buffer, every random state, the loop's own state and the env's (:mod:`envs.vector`). A checkpoint
+read back is untrusted: :meth:`Trainer.restore` compares every entry with what this run would save
+itself and refuses one that does not fit before it loads any of it.
 
 Callbacks: a :class:`TrainLogger` sees scalars and evaluations (the Rerun recorder is one).
 """
@@ -23,6 +29,7 @@ Callbacks: a :class:`TrainLogger` sees scalars and evaluations (the Rerun record
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -45,7 +52,7 @@ from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
 from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
-from tools.checkpoint import CHECKPOINT_NAME, save_checkpoint
+from tools.checkpoint import CHECKPOINT_NAME, check_like, first_line, save_checkpoint
 from tools.common import spec_chain_and_prior
 from tools.config import RunConfig
 
@@ -78,16 +85,43 @@ def summary_row(step: int, summary: dict) -> dict:
 
 
 def append_jsonl(path: Path, row: dict) -> None:
-    with path.open("a") as fh:
-        fh.write(json.dumps(row) + "\n")
+    try:
+        with path.open("a") as fh:
+            fh.write(json.dumps(row) + "\n")
+    except OSError as exc:  # a torn line this may leave is dropped on resume (truncate_jsonl)
+        raise StructPriorError(
+            f"cannot append to {path}: {exc.strerror or exc}; fix that, then: train --resume {path.parent}"
+        ) from None
 
 
-def truncate_jsonl(path: Path, step: int) -> None:
-    """Drop log lines written after the checkpoint we resume from (they will be written again)."""
+def read_jsonl(path: Path) -> tuple[list[dict], int]:
+    """The rows of a log (JSON objects with an integer ``step``) and how many lines were not rows:
+    a kill mid-append leaves a torn last line, and a log is not worth refusing a resume over."""
     if not path.exists():
-        return
-    keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= step]
-    atomic_write_text(path, "".join(ln + "\n" for ln in keep))
+        return [], 0
+    if not path.is_file():  # a pipe would block the read forever
+        raise StructPriorError(f"{path} is not a regular file; move it away, then run train again")
+    rows, bad = [], 0
+    for line in path.read_bytes().decode("utf-8", "replace").splitlines():
+        try:
+            row = json.loads(line)
+        except ValueError:
+            row = None
+        if isinstance(row, dict) and type(row.get("step")) is int:
+            rows.append(row)
+        else:
+            bad += line.strip() != ""
+    return rows, bad
+
+
+def truncate_jsonl(path: Path, step: int) -> int:
+    """Keep the rows up to ``step`` (the checkpoint we resume from: later ones will be written
+    again) and drop lines that are not rows; return how many lines were not rows."""
+    rows, bad = read_jsonl(path)
+    keep = [r for r in rows if r["step"] <= step]
+    if bad or len(keep) < len(rows):
+        atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in keep))
+    return bad
 
 
 class Trainer:
@@ -130,6 +164,7 @@ class Trainer:
         self.last_eval: dict = {}
         self.last_losses: dict = {}
         self.stop_requested = False
+        self.saved_step: int | None = None  # step of the newest checkpoint on disk
         self.t_start = time.perf_counter()
         self.wall_before = 0.0  # wall seconds of earlier sessions of this run (resume)
         self.bar = None
@@ -156,10 +191,16 @@ class Trainer:
         return self.agent.explore(self.obs, self.gen)
 
     def collect_step(self) -> int:
-        """Act, step, store; returns the number of real transitions (envs not autoresetting)."""
+        """Act, step, store; returns the number of real transitions (envs not autoresetting).
+
+        The last vector step stores only as many transitions as ``total_steps`` has room for, so a
+        run ends at exactly the steps asked for, whatever the number of envs."""
         a = self.behaviour_action()
         obs2, r, term, trunc = self._env_step(a)
         live = ~self.autoreset
+        room = self.cfg.td3.total_steps - self.step
+        if int(live.sum()) > room:
+            live = live & (live.cumsum(0) <= room)
         k = int(live.sum())
         if k:
             self.buffer.add_batch(self.obs[live], a[live], r[live], obs2[live], term[live])
@@ -203,12 +244,12 @@ class Trainer:
         return row
 
     def evaluated_at(self, step: int) -> bool:
-        path = self.run_dir / "metrics.jsonl"
-        return path.exists() and any(json.loads(ln)["step"] == step for ln in path.read_text().splitlines() if ln)
+        return any(row["step"] == step for row in read_jsonl(self.run_dir / "metrics.jsonl")[0])
 
     def write_reference(self) -> None:
+        """reference.json, unless a readable one is there (it is the same for every session)."""
         path = self.run_dir / "reference.json"
-        if self.reference_fn is None or path.exists():
+        if self.reference_fn is None or read_reference(self.run_dir) is not None:
             return
         atomic_write_text(path, json.dumps(self.reference_fn(), indent=1))
 
@@ -239,10 +280,73 @@ class Trainer:
         }
 
     def save(self) -> None:
-        save_checkpoint(self.run_dir / CHECKPOINT_NAME, self.payload())
+        try:
+            save_checkpoint(self.run_dir / CHECKPOINT_NAME, self.payload())
+        except StructPriorError as exc:  # disk full, read-only: the old checkpoint is intact
+            why = str(exc).split("; pick another path")[0]  # atomic_write's advice does not fit here
+            kept = (
+                f"the one of step {self.saved_step} is intact: train --resume {self.run_dir} once fixed"
+                if self.saved_step is not None
+                else "none was saved before: run the same command again once fixed"
+            )
+            raise StructPriorError(f"{why} (the checkpoint of step {self.step}); {kept}") from None
+        self.saved_step = self.step
+
+    # --- checking a checkpoint against this run (untrusted: it may be damaged or edited) -----------
+    def check_checkpoint(self, ck: dict) -> None:
+        """Refuse (one line) a checkpoint whose state this run could not continue from: compared
+        entry by entry with what this run would save itself. The agent checks its own part."""
+        fresh = self.payload()
+        missing = [k for k in ("step", "episode", "agent", "buffer", "torch_gen", "torch_rng", "env", "loop")
+                   if k not in ck]  # fmt: skip
+        if missing:
+            raise StructPriorError(f"it has no {', '.join(missing)}")
+        for k in ("step", "episode"):
+            if type(ck[k]) is not int or ck[k] < 0:
+                raise StructPriorError(f"its {k} is {ck[k]!r}, not a count")
+        for k in ("torch_gen", "torch_rng", "env"):
+            check_like(ck[k], fresh[k], k)
+        self._check_loop(ck["loop"], fresh["loop"])
+        self._check_buffer(ck["buffer"], ck["step"])
+        if not isinstance(ck.get("last_eval", {}), dict) or type(ck.get("wall_s", 0.0)) not in (int, float):
+            raise StructPriorError("its last_eval or wall_s is not what train saves")
+
+    def _check_loop(self, loop, fresh: dict) -> None:
+        if not isinstance(loop, dict) or set(loop) != set(fresh) or type(loop["mid_episode"]) is not bool:
+            raise StructPriorError("its loop state is not this trainer's")
+        for k in ("autoreset", "returns"):
+            check_like(loop[k], fresh[k], f"loop.{k}")
+        if loop["mid_episode"] and not self.env.checkpoint_anytime:
+            raise StructPriorError("it was saved mid-episode, which this simulator cannot continue from")
+        obs = torch.empty(self.E, self.buffer.s.shape[1]) if loop["mid_episode"] else None
+        check_like(loop["obs"], obs, "loop.obs")
+        if not isinstance(loop["last_losses"], dict):
+            raise StructPriorError("its loop.last_losses is not a mapping")
+
+    def _check_buffer(self, d, step: int) -> None:
+        """The buffer holds every transition so far (ring of ``capacity``), with this run's sizes."""
+        ref, n = self.buffer, min(step, self.buffer.capacity)
+        expect = {"capacity": ref.capacity, "ptr": step % ref.capacity, "size": n}
+        if not isinstance(d, dict) or set(d) != set(ref.state_dict()):
+            raise StructPriorError("its buffer is not a replay buffer's state")
+        for k, v in expect.items():
+            if d[k] != v or type(d[k]) is not int:
+                raise StructPriorError(f"its buffer.{k} is {d[k]!r}; at step {step} with td3.buffer_size "
+                                       f"{ref.capacity} it must be {v}")  # fmt: skip
+        for k in ("s", "a", "r", "s2", "term"):
+            check_like(d[k], torch.empty(n, *getattr(ref, k).shape[1:]), f"buffer.{k}")
 
     def restore(self, ck: dict) -> None:
-        self.agent.load_state_dict(ck["agent"])
+        """Continue from checkpoint ``ck``; refused (StructPriorError, nothing loaded) if it does not fit."""
+        self.check_checkpoint(ck)
+        try:  # what the checks above cannot see (e.g. a PCG64 state of the right shape but bogus)
+            self.agent.load_state_dict(ck["agent"])  # agents check their part before loading any
+            self._restore_rest(ck)
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise StructPriorError(first_line(exc)) from None
+        self.saved_step = self.step
+
+    def _restore_rest(self, ck: dict) -> None:
         self.buffer.load_state_dict(ck["buffer"])
         self.gen.set_state(ck["torch_gen"])
         torch.set_rng_state(ck["torch_rng"])
@@ -271,7 +375,9 @@ class Trainer:
         if self.step >= total:
             return
         next_ckpt = (self.step // cfg.checkpoint_every + 1) * cfg.checkpoint_every
-        self.bar = tqdm(total=total, initial=self.step, desc=f"{cfg.actor}/{Path(cfg.robot).stem}", unit="step")
+        # disable=None: no bar when stderr is not a terminal (logs, tests), so errors stay one line
+        desc = f"{cfg.actor}/{Path(cfg.robot).stem}"
+        self.bar = tqdm(total=total, initial=self.step, desc=desc, unit="step", disable=None)
         with self.bar:
             while True:
                 if self.obs is None:  # every episode ended at the last boundary: start the next ones
@@ -284,9 +390,9 @@ class Trainer:
                     self.bar.set_postfix(self.last_eval, refresh=False)
                 self.bar.update(self.step - before)
                 at_boundary = bool(self.autoreset.all())
-                if at_boundary:
-                    self.obs = None
-                if (at_boundary or self.env.checkpoint_anytime) and self.checkpoint_due(next_ckpt):
+                if at_boundary or (self.step >= total and not self.env.checkpoint_anytime):
+                    self.obs = None  # the end cuts PyBullet episodes short: a longer run starts new ones
+                if (self.obs is None or self.env.checkpoint_anytime) and self.checkpoint_due(next_ckpt):
                     if self.step >= total and not self.evaluated_at(self.step):
                         self.evaluate()
                     self.save()
@@ -322,6 +428,37 @@ def resolve_prior_preset(cfg: RunConfig, spec: robots.RobotSpec) -> str:
     return cfg.prior
 
 
+def read_reference(run_dir: Path) -> dict | None:
+    """reference.json of a run, or None when it is missing or unreadable (it is rewritten then)."""
+    path = run_dir / "reference.json"
+    try:  # is_file first: reading a pipe would block forever
+        ref = json.loads(path.read_text()) if path.is_file() else None
+    except (OSError, ValueError):
+        return None
+    return ref if isinstance(ref, dict) and isinstance(ref.get("success"), dict) else None
+
+
+def memory_bytes(device: str) -> int | None:
+    """Physical memory of ``device`` (the GPU's own, or this machine's RAM), if known."""
+    if device.startswith("cuda"):
+        return torch.cuda.get_device_properties(torch.device(device)).total_memory
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError):
+        return None
+
+
+def check_buffer_fits(cfg: RunConfig, state_dim: int, action_dim: int) -> None:
+    """Refuse a replay buffer larger than the device's memory (it is allocated whole, up front)."""
+    need = cfg.td3.buffer_size * (2 * state_dim + action_dim + 2) * 4
+    have = memory_bytes(cfg.device)
+    if have is not None and need > 0.8 * have:
+        raise StructPriorError(
+            f"td3.buffer_size {cfg.td3.buffer_size} needs {need / 2**30:.1f} GiB for the replay buffer, "
+            f"more than {cfg.device} has ({have / 2**30:.1f} GiB); lower td3.buffer_size"
+        )
+
+
 def build_agent(cfg: RunConfig, prior: StructuralPrior, layout: ObsLayout, a_max: float) -> TD3:
     torch.manual_seed(cfg.seed)
     actor = make_actor(cfg.actor, prior, cfg.net, a_max, layout)
@@ -335,12 +472,22 @@ def build_trainer(cfg: RunConfig, run_dir: Path, logger: TrainLogger | None = No
         raise StructPriorError("build_trainer needs a resolved config (robot_spec and prior set; see tools.train)")
     spec = robots.RobotSpec.from_dict(cfg.robot_spec)
     _, prior = spec_chain_and_prior(spec, cfg.prior)
-    env = make_vector_env(cfg.sim, spec, cfg.num_envs, cfg.task, cfg.device, cfg.compile)
     layout = observation_layout(cfg.task, prior.n)
-    agent = build_agent(cfg, prior, layout, env.a_max)
+    check_buffer_fits(cfg, layout.dim, prior.n)
+    env = make_vector_env(cfg.sim, spec, cfg.num_envs, cfg.task, cfg.device, cfg.compile)
+    try:
+        agent = build_agent(cfg, prior, layout, env.a_max)
+        buffer = ReplayBuffer(layout.dim, prior.n, cfg.td3.buffer_size, cfg.device)
+    except RuntimeError as exc:  # torch's allocation failure: CPU "can't allocate", CUDA "out of memory"
+        env.close()
+        if "alloc" not in str(exc) and "out of memory" not in str(exc):
+            raise
+        raise StructPriorError(
+            f"not enough memory for this run's networks and replay buffer ({first_line(exc)}); "
+            "lower the net.* sizes or td3.buffer_size"
+        ) from None
     if cfg.compile:
         agent.compile()
-    buffer = ReplayBuffer(layout.dim, prior.n, cfg.td3.buffer_size, cfg.device)
     eval_env = TrackingEnv(spec, cfg.task)  # evaluation always runs in PyBullet
 
     def evaluate_fn(policy):
