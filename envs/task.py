@@ -124,6 +124,8 @@ def _check_field(name: str, v, kind: str, low: float, high: float):
             raise StructPriorError(f"task field {name} must be true or false, got {_show(v)}")
         return bool(v)
     if kind == "int":
+        if isinstance(v, float | np.floating) and math.isfinite(v) and float(v).is_integer():
+            v = int(v)  # 100.0 from a JSON/--set number is 100, as for the run config's fields
         if is_bool or not isinstance(v, int | np.integer) or not low <= v <= high:
             raise StructPriorError(f"task field {name} must be an integer in [{low}, {high}], got {_show(v)}")
         return int(v)

@@ -229,7 +229,7 @@ def test_every_task_field_is_checked_in_one_place():
     assert set(FIELD_RULES) | {"variant"} == set(TaskConfig().to_dict())
     for field, bad in (
         ("physics_steps", -5),
-        ("physics_steps", 2.0),
+        ("physics_steps", 2.5),
         ("time_step", float("nan")),
         ("episode_steps", True),
         ("w_goal", float("inf")),
