@@ -378,6 +378,7 @@ class Trainer:
         # disable=None: no bar when stderr is not a terminal (logs, tests), so errors stay one line
         desc = f"{cfg.actor}/{Path(cfg.robot).stem}"
         self.bar = tqdm(total=total, initial=self.step, desc=desc, unit="step", disable=None)
+        self.bar_start = self.step
         with self.bar:
             while True:
                 if self.obs is None:  # every episode ended at the last boundary: start the next ones
@@ -389,6 +390,7 @@ class Trainer:
                     self.evaluate()
                     self.bar.set_postfix(self.last_eval, refresh=False)
                 self.bar.update(self.step - before)
+                self.progress_line(before)
                 at_boundary = bool(self.autoreset.all())
                 if at_boundary or (self.step >= total and not self.env.checkpoint_anytime):
                     self.obs = None  # the end cuts PyBullet episodes short: a longer run starts new ones
@@ -399,6 +401,17 @@ class Trainer:
                     next_ckpt = (self.step // cfg.checkpoint_every + 1) * cfg.checkpoint_every
                     if self.step >= total or self.stop_requested:
                         return
+
+    def progress_line(self, before: int) -> None:
+        """Without a terminal (a log file, a study worker) the bar is off: one stdout line per 10 %."""
+        total = self.cfg.td3.total_steps
+        if not self.bar.disable or self.step * 10 // total == before * 10 // total:
+            return
+        elapsed = time.perf_counter() - self.t_start
+        rate = (self.step - self.bar_start) / elapsed if elapsed > 0 else 0.0
+        eta = f"{(total - self.step) / rate / 60:.1f} min" if rate else "?"
+        evals = "  ".join(f"{k} {v:.3g}" for k, v in self.last_eval.items())
+        print(f"{self.cfg.actor}: step {self.step}/{total}  {rate:.0f} step/s  ETA {eta}  {evals}", flush=True)
 
     def close(self) -> None:
         self.env.close()
