@@ -236,12 +236,15 @@ def attention_grid(layers: int, heads: int) -> rrb.Grid:
 
 
 # --- rollouts ----------------------------------------------------------------------------------------
-def log_rollout(rec, env, episode, tree: rru.UrdfTree, actor=None, prefix: str = "rollout", t0: int = 0) -> dict:
+def log_rollout(rec, env, episode, tree: rru.UrdfTree, actor=None, prefix: str = "rollout", t0: int = 0,
+                step: int | None = None) -> dict:
     """A recorded episode (:class:`EpisodeRecorder`) at ``control_step`` t0, t0+1, …; returns its metrics.
 
     Overlays go under ``prefix`` in the robot's root frame; target and reference are logged at the
     first step so they show from the start; the subtree is cleared one step after the episode.
     Per-step poses and paths go out as columns (one ``send_columns`` per entity, not a row per step).
+    With ``step`` (a training step), the poses are also placed at that step of the ``step`` timeline,
+    so on it the arm shows the newest evaluation's final pose.
     """
     arr = episode.arrays()
     seen = arr["obs"][:-1]  # the observations the policy acted on
@@ -254,8 +257,9 @@ def log_rollout(rec, env, episode, tree: rru.UrdfTree, actor=None, prefix: str =
     rec.set_time(CONTROL, sequence=t0)
     rec.log(f"{prefix}/target", rr.Points3D([goal], radii=0.02, colors=COLORS["target"]))
     rec.log(f"{prefix}/reference", rr.LineStrips3D([[p0, goal]], radii=0.003, colors=COLORS["reference"]))
+    pose_times = times if step is None else [*times, rr.TimeColumn(STEP, sequence=np.full(steps, step))]
     for j, name in enumerate(env.chain.names):
-        rec.send_columns("transforms", times, tree.get_joint_by_name(name).compute_transform_columns(
+        rec.send_columns("transforms", pose_times, tree.get_joint_by_name(name).compute_transform_columns(
             arr["q"][:, j].tolist(), clamp=False))
     rec.send_columns(f"{prefix}/ee_path", times, rr.LineStrips3D.columns(
         strips=[arr["p_ee"][: k + 1] for k in range(steps)]))
@@ -291,10 +295,16 @@ EVAL_METRICS = ("success", "rmse", "max_deviation")
 TRAIN_SCALARS = ("return", "critic_loss", "actor_loss")
 
 
+def whole_run_plot(origin: str, name: str) -> rrb.TimeSeriesView:
+    """A plot whose x axis spans the whole run, not a window around the time cursor."""
+    everything = rr.encodings.TimeRange(start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite())
+    return rrb.TimeSeriesView(origin=origin, name=name, axis_x=rrb.TimeAxis(view_range=everything))
+
+
 def training_blueprint(reach: float, layers: int, heads: int) -> rrb.Blueprint:
-    plots = [rrb.TimeSeriesView(origin=f"train/{k}", name=k) for k in TRAIN_SCALARS]
-    plots += [rrb.TimeSeriesView(origin=f"eval/{k}", name=f"{k} (policy, DLS)") for k in EVAL_METRICS]
-    plots += [rrb.TimeSeriesView(origin=f"bias/layer{l}/alpha", name=f"α_h layer {l}") for l in range(layers)]
+    plots = [whole_run_plot(f"train/{k}", k) for k in TRAIN_SCALARS]
+    plots += [whole_run_plot(f"eval/{k}", f"{k} (policy, DLS)") for k in EVAL_METRICS]
+    plots += [whole_run_plot(f"bias/layer{l}/alpha", f"α_h layer {l}") for l in range(layers)]
     right = [rrb.Grid(*plots, name="training")]
     if layers:
         right.append(rrb.Tabs(bias_grid(layers, heads), attention_grid(layers, heads)))
@@ -355,7 +365,7 @@ class TrainingRecorder:
         if hasattr(actor, "biases"):
             log_biases(rec, actor)
         t0 = self.evaluations * episode_length(trainer.eval_env)
-        log_rollout(rec, trainer.eval_env, episode, self.tree, actor, f"rollouts/eval_{step:09d}", t0)
+        log_rollout(rec, trainer.eval_env, episode, self.tree, actor, f"rollouts/eval_{step:09d}", t0, step)
         self.evaluations += 1
         rec.set_time(STEP, sequence=step)
 
