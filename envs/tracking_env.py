@@ -20,7 +20,9 @@ Inputs (``envs.inputs``; bad ones raise a one-line ``ValueError``): an action is
 (array, list, tuple or tensor; a tensor is detached), shape (N,) exactly; NaN/inf are refused and a
 finite value beyond ±a_max is clipped to it. ``reset(seed=…)`` takes None or an integer ≥ 0 (any
 size); ``options`` may hold ``goal`` (three finite numbers within the arm's reach) and
-``init_noise_std`` (≥ 0) only. Once an episode has ended (``terminated`` or ``truncated``),
+``init_noise_std`` (≥ 0) and ``reference_start`` (``"start"``, the default: the reference line
+starts where the arm starts; ``"home"``: it starts at the unperturbed home end-effector position,
+so a perturbed start is off the line — the stability study, method §7) only. Once an episode has ended (``terminated`` or ``truncated``),
 ``step()`` raises :class:`~envs.inputs.ResetNeededError` (a ``ValueError`` and Gymnasium's
 ``ResetNeeded``) until ``reset()``, as it does before the first reset: Gymnasium's vector envs and
 wrappers reset an ended episode, never step it. ``close()`` may be called twice; ``step``/``reset``
@@ -89,7 +91,10 @@ class TrackingEnv(gym.Env):
             c.setAdditionalSearchPath(str(d))
         c.setTimeStep(self.cfg.time_step)
         c.setGravity(0, 0, self.cfg.gravity)
-        self.body = c.loadURDF(str(self.spec_robot.urdf), useFixedBase=True)
+        from structprior.urdf import mesh_safe_urdf  # unsafe mesh files skipped with a warning (issue 10)
+
+        with mesh_safe_urdf(self.spec_robot.urdf, self.spec_robot.package_dirs, copy_always=False) as urdf:
+            self.body = c.loadURDF(str(urdf), useFixedBase=True)
         names = {c.getJointInfo(self.body, i)[1].decode(): i for i in range(c.getNumJoints(self.body))}
         links = {c.getJointInfo(self.body, i)[12].decode(): i for i in range(c.getNumJoints(self.body))}
         self.joint_ids = [names[n] for n in self.chain.names]
@@ -149,24 +154,32 @@ class TrackingEnv(gym.Env):
         options = I.check_options(options, RESET_OPTIONS)  # all checked before any state changes
         sigma = I.noise_std(options.get("init_noise_std", self.cfg.init_noise_std))
         goal = self._check_goal(options["goal"]) if "goal" in options else None
+        ref_start = options.get("reference_start", "start")
+        if ref_start not in ("start", "home"):
+            raise StructPriorError(f"reference_start must be 'start' or 'home', got {I.show(ref_start)}")
         super().reset(seed=seed)
         rng = self.np_random
         q0 = self.home + (rng.normal(0.0, sigma, self.n) if sigma > 0 else 0.0)
         q0 = np.clip(q0, self.lower, self.upper)
         self.goal = goal if goal is not None else self._sample_target(rng)
-        for jid, qi in zip(self.joint_ids, q0):
-            c.resetJointState(self.body, jid, qi, 0.0)
         for jid in self.other_ids:  # grippers etc.: back to 0 so episodes are reproducible
             c.resetJointState(self.body, jid, 0.0, 0.0)
+        home_ee = None
+        if ref_start == "home":  # the reference starts where an unperturbed reset puts the end-effector
+            for jid, qi in zip(self.joint_ids, self.home):
+                c.resetJointState(self.body, jid, qi, 0.0)
+            home_ee = self._read()[2]
+        for jid, qi in zip(self.joint_ids, q0):
+            c.resetJointState(self.body, jid, qi, 0.0)
         c.setJointMotorControlArray(
             self.body, self.joint_ids, pybullet.VELOCITY_CONTROL, targetVelocities=[0.0] * self.n, forces=self.forces
         )
         self.t = 0
         self.a_prev = np.zeros(self.n)
         q, qd, p = self._read()
-        self.p0 = p.copy()
+        self.p0 = p.copy() if home_ee is None else home_ee
         self._ended = None
-        info = {"p_ref": p.copy(), "distance": float(np.linalg.norm(p - self.goal)), "is_success": False}
+        info = {"p_ref": self.p0.copy(), "distance": float(np.linalg.norm(p - self.goal)), "is_success": False}
         return self._obs(q, qd, p), info
 
     def step(self, action):
@@ -212,6 +225,7 @@ class TrackingEnv(gym.Env):
 RESET_OPTIONS = {
     "goal": "three finite numbers (m, base frame) within reach",
     "init_noise_std": "a number ≥ 0 (rad)",
+    "reference_start": "'start' (the reference starts at the start pose) or 'home' (at the unperturbed home pose)",
 }
 
 

@@ -217,15 +217,23 @@ def find_package_dirs(urdf: str | Path) -> tuple[Path, ...]:
 
     Why: ROS resolves PKG through its package index, which we do not have; a package almost always
     lies above the URDF (``PKG/urdf/x.urdf``, or a share/ tree), so each PKG is looked up in the URDF's
-    folder and its ancestors, nearest first. A PKG found nowhere is skipped: meshes are optional here.
+    folder and its ancestors, nearest first. Only a real package counts, a ``PKG`` folder holding a
+    ``package.xml`` (or one inside the URDF's own folder): the URDF names PKG, so without that rule
+    ``package://home/...`` would open a whole ancestor tree to the mesh loaders (issue 10, class 1).
+    A PKG found nowhere is skipped: meshes are optional here.
     """
     here = Path(urdf).absolute().parent
     found = []
     for pkg in _packages(urdf):
-        hit = next((d for d in (here, *here.parents) if (d / pkg).is_dir()), None)
+        hit = next((d for d in (here, *here.parents) if _is_package(d, pkg, here)), None)
         if hit is not None:
             found.append(hit)
     return tuple(dict.fromkeys([*found, here]))
+
+
+def _is_package(d: Path, pkg: str, here: Path) -> bool:
+    folder = d / pkg
+    return folder.is_dir() and (d == here or (folder / "package.xml").is_file())
 
 
 def _packages(urdf: str | Path) -> list[str]:

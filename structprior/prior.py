@@ -14,9 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from structprior.chain import Chain
+from structprior.chain import ACTUATED_TYPES, Chain
 from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
+from structprior.urdf import read_regular_bytes
 
 SCHEMA_VERSION = 1
 SYMMETRY_VALUE = 0.1
@@ -29,6 +30,7 @@ PAPER_VELOCITY_BOUND = 1.5
 PAPER_WORKSPACE_SCALE = 1.2
 CUMULATIVE_ANGLE_SCALE = 3.0
 PRESETS = ("urdf", "paper")
+MAX_PRIOR_BYTES = 1024 * 2**20  # a 2000-joint prior is ~0.5 GB of JSON
 
 
 def adjacency(n: int) -> np.ndarray:
@@ -40,6 +42,11 @@ def adjacency(n: int) -> np.ndarray:
 def path_distance(l: np.ndarray) -> np.ndarray:
     """D_ij = Σ_{k=min(i,j)}^{max(i,j)−1} l_k / max_{u,v}(same) (method §2); l has N entries."""
     n = len(l)
+    if n < 2:
+        raise StructPriorError(
+            "the chain has one actuated joint; the path distance D between joints needs at least two: "
+            "pick an --ee link farther from the base"
+        )
     cum = np.concatenate([[0.0], np.cumsum(l[: n - 1])])  # cum[i] = Σ_{k<i} l_k (0-based)
     raw = np.abs(cum[:, None] - cum[None, :])
     top = raw.max()
@@ -120,6 +127,7 @@ class StructuralPrior:
     source: dict = field(default_factory=dict)  # urdf path, sha256, base, ee, preset, q_ref
 
     def __post_init__(self) -> None:
+        check_prior(self)  # every prior, built or loaded, passes the same check (method §2)
         for name in _ARRAYS:
             getattr(self, name).setflags(write=False)
 
@@ -146,6 +154,7 @@ class StructuralPrior:
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "prior") -> StructuralPrior:
+        """A prior from its JSON dict; any field of the wrong type or value is one line naming it."""
         if not isinstance(d, dict) or d.get("schema") != "structprior.prior":
             raise StructPriorError(f"{where} is not a structprior prior file (no 'schema': 'structprior.prior')")
         if d.get("schema_version") != SCHEMA_VERSION:
@@ -157,48 +166,144 @@ class StructuralPrior:
         missing = [k for k in names if k not in d]
         if missing:
             raise StructPriorError(f"{where} lacks fields: {', '.join(missing)}; rebuild it with `structprior build`")
-        kw = {k: d[k] for k in names}
         try:
-            n = len(kw["joint_names"])
-            for k in _ARRAYS:
-                kw[k] = np.asarray(kw[k], dtype=np.float64)
-            kw["joint_names"] = tuple(str(x) for x in kw["joint_names"])
-            kw["joint_types"] = tuple(str(x) for x in kw["joint_types"])
-            kw["velocity_bound"] = float(kw["velocity_bound"])
-            kw["workspace_scale"] = float(kw["workspace_scale"])
-            kw["cumulative_angle_scale"] = float(kw["cumulative_angle_scale"])
-        except (TypeError, ValueError) as exc:
-            raise StructPriorError(f"{where} has a malformed field ({exc})") from None
-        _check_shapes(kw, n, where)
-        return cls(**kw)
+            kw = {k: _coerce(k, d[k]) for k in names}
+            return cls(**kw)
+        except StructPriorError as exc:
+            raise StructPriorError(f"{where}: {exc}; rebuild it with `structprior build`") from None
+
+    def to_json(self) -> str:
+        """The prior file's text: one field per line, a matrix one row per line.
+
+        Why not ``json.dumps(indent=1)``: that puts every number on its own line through Python's
+        slow encoder, 13 s and 280 MB for a 2000-joint arm; compact rows use the C encoder.
+        """
+        parts = []
+        for key, value in self.to_dict().items():
+            if isinstance(value, list) and value and isinstance(value[0], list):
+                text = "[\n" + ",\n".join(f"  {json.dumps(row)}" for row in value) + "\n ]"
+            else:
+                text = json.dumps(value)
+            parts.append(f" {json.dumps(key)}: {text}")
+        return "{\n" + ",\n".join(parts) + "\n}\n"
 
     def save(self, path: str | Path) -> None:
-        """Write JSON atomically (temp file in the same folder, then rename)."""
-        atomic_write_text(path, json.dumps(self.to_dict(), indent=1))
+        """Write the JSON of :meth:`to_json` atomically (temp file in the same folder, then rename)."""
+        atomic_write_text(path, self.to_json())
 
     @classmethod
     def load(cls, path: str | Path) -> StructuralPrior:
         p = Path(path)
-        if not p.is_file():
-            raise StructPriorError(f"prior file not found: {p} (make one with `structprior build`)")
+        data = read_regular_bytes(p, "prior file", "make one with `structprior build`", MAX_PRIOR_BYTES)
         try:
-            d = json.loads(p.read_text())
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            d = json.loads(data.decode("utf-8"))
+        except RecursionError:
+            raise StructPriorError(
+                f"{p} is nested too deeply for a prior file; make one with `structprior build`"
+            ) from None
+        except UnicodeDecodeError as exc:
+            raise StructPriorError(f"{p} is not UTF-8 text ({exc.reason}); make one with `structprior build`") from None
+        except json.JSONDecodeError as exc:
             raise StructPriorError(f"{p} is not valid JSON ({exc}); make one with `structprior build`") from None
+        except ValueError:  # Python refuses integers of more than 4300 digits
+            raise StructPriorError(
+                f"{p} holds an integer with more than 4300 digits, which no prior field needs; "
+                "make the file with `structprior build`"
+            ) from None
         return cls.from_dict(d, where=str(p))
 
 
-def _check_shapes(kw: dict, n: int, where: str) -> None:
+_TEXT_SOURCE = ("urdf", "urdf_sha256", "base", "ee", "preset")
+_SCALARS = ("velocity_bound", "workspace_scale", "cumulative_angle_scale")
+
+
+def _number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _coerce(key: str, v):
+    """One JSON field → the type StructuralPrior holds, or a one-line error naming the field."""
+    if key in ("joint_names", "joint_types"):
+        if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+            raise StructPriorError(f"field '{key}' must be a list of strings, got {type(v).__name__}")
+        return tuple(v)
+    if key in _SCALARS:
+        if not _number(v):
+            raise StructPriorError(f"field '{key}' must be a number, got {type(v).__name__}")
+        try:
+            return float(v)
+        except OverflowError:
+            raise StructPriorError(f"field '{key}' is too large for a float") from None
+    if key == "source":
+        return v  # checked by check_prior, like a built prior's
+    try:
+        return np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        raise StructPriorError(f"field '{key}' is not a numeric array of the expected shape") from None
+
+
+def check_prior(p: StructuralPrior) -> None:
+    """The one validation of a prior, run on every construction: what `build` writes, `show`/`load` read.
+
+    Names unique strings; types actuated; arrays of the right shapes, finite; lower ≤ upper, l ≥ 0,
+    r > 0, w > 0 (method §1–§2); the node-feature scales finite and > 0 (method §3); source a dict of
+    text fields and a numeric q_ref.
+    """
+    n = len(p.joint_names)
+    if n == 0 or not all(isinstance(x, str) for x in p.joint_names):
+        raise StructPriorError("field 'joint_names' must be a non-empty list of joint names")
+    seen: set[str] = set()
+    for name in p.joint_names:
+        if name in seen:
+            raise StructPriorError(f"field 'joint_names' lists joint '{name}' twice; joint names must be unique")
+        seen.add(name)
+    bad = [t for t in p.joint_types if t not in ACTUATED_TYPES]
+    if len(p.joint_types) != n or bad:
+        raise StructPriorError(
+            f"field 'joint_types' must hold one of {', '.join(ACTUATED_TYPES)} per joint ({n}); "
+            f"got {list(p.joint_types)[:8]}"
+        )
+    _check_shapes(p, n)
+    for key, ok, rule in (
+        ("lower", p.lower <= p.upper, "lower <= upper"),
+        ("l", p.l >= 0, "l >= 0"),
+        ("r", p.r > 0, "r > 0"),
+        ("w", p.w > 0, "w > 0"),
+    ):
+        if not np.all(ok):
+            raise StructPriorError(f"field '{key}' breaks {rule} at joint '{p.joint_names[int(np.argmin(ok))]}'")
+    for key in _SCALARS:
+        v = getattr(p, key)
+        if not (_number(v) and math.isfinite(v) and v > 0):
+            raise StructPriorError(f"field '{key}' must be a finite number > 0, got {v!r}")
+    _check_source(p.source)
+
+
+def _check_shapes(p: StructuralPrior, n: int) -> None:
     want = {k: (n,) for k in ("lower", "upper", "l", "r", "w")}
     want.update({k: (n, n) for k in ("A", "D", "C", "S", "P")})
     want["origins"] = (n + 1, 3)
-    if len(kw["joint_types"]) != n:
-        raise StructPriorError(f"{where}: {len(kw['joint_types'])} joint types for {n} joints")
     for k, shape in want.items():
-        if kw[k].shape != shape:
-            raise StructPriorError(f"{where}: field '{k}' has shape {kw[k].shape}, expected {shape} for N = {n}")
-        if not np.all(np.isfinite(kw[k])):
-            raise StructPriorError(f"{where}: field '{k}' holds NaN or inf")
+        v = getattr(p, k)
+        if not isinstance(v, np.ndarray) or v.dtype.kind not in "fi":
+            raise StructPriorError(f"field '{k}' must be a numeric array")
+        if v.shape != shape:
+            raise StructPriorError(f"field '{k}' has shape {v.shape}, expected {shape} for N = {n}")
+        if not np.all(np.isfinite(v)):
+            raise StructPriorError(f"field '{k}' holds NaN or inf")
+
+
+def _check_source(src) -> None:
+    if not isinstance(src, dict):
+        raise StructPriorError(
+            f"field 'source' must be an object (urdf, base, ee, preset, ...), got {type(src).__name__}"
+        )
+    for key in _TEXT_SOURCE:
+        if key in src and not isinstance(src[key], str):
+            raise StructPriorError(f"field 'source' entry '{key}' must be a string, got {type(src[key]).__name__}")
+    q = src.get("q_ref", [])
+    if not isinstance(q, list | tuple) or not all(_number(v) and math.isfinite(v) for v in q):
+        raise StructPriorError("field 'source' entry 'q_ref' must be a list of finite numbers")
 
 
 def chain_reach(chain: Chain) -> float:
@@ -234,6 +339,13 @@ def build_prior(
     ws = chain_reach(chain) if workspace_scale is None else float(workspace_scale)
     if not (math.isfinite(vb) and vb > 0 and math.isfinite(ws) and ws > 0):
         raise StructPriorError(f"velocity bound ({vb}) and workspace scale ({ws}) must be positive")
+    try:
+        return _assemble(chain, preset, l, r, D, C, S, vb, ws)
+    except StructPriorError as exc:  # the check every loaded prior passes: never write what load refuses
+        raise StructPriorError(f"the prior of {chain.urdf_path or 'this chain'} would be unusable: {exc}") from None
+
+
+def _assemble(chain: Chain, preset: str, l, r, D, C, S, vb: float, ws: float) -> StructuralPrior:
     return StructuralPrior(
         joint_names=chain.names,
         joint_types=tuple(j.type for j in chain.joints),

@@ -1,27 +1,43 @@
-"""Safe loading of an untrusted URDF into a :class:`yourdfpy.URDF`.
+"""Safe loading of an untrusted URDF: the XML, its kinematic model, and the mesh files it names.
 
-A URDF is untrusted input. We parse it first with an lxml parser that never resolves entities,
-never loads a DTD and never touches the network, and refuse any document carrying a DOCTYPE
-(URDFs have no use for one; a DOCTYPE is how XXE and entity-expansion bombs arrive). Only the
-re-serialised, DTD-free tree reaches yourdfpy.
+A URDF is untrusted input. We parse it with an lxml parser that never resolves entities, never
+loads a DTD and never touches the network, and refuse any document whose parsed tree carries a
+DOCTYPE (URDFs have no use for one; a DOCTYPE is how XXE and entity-expansion bombs arrive) or an
+XInclude. Only the re-serialised, DTD-free tree reaches yourdfpy (method §1.1).
+
+Mesh ``filename`` attributes are untrusted too: a viewer or simulator that opens them reads any file
+they name. :func:`mesh_safe_urdf` gives loaders a copy of the URDF in which only regular mesh files
+inside the URDF's folder or its package folders remain (one warning line names the rest).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
+import math
+import os
+import stat
+import sys
+import tempfile
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import yourdfpy
 from lxml import etree
 
-from structprior.errors import StructPriorError
+from structprior.errors import StructPriorError, printable
+from structprior.files import _kind
 
 MAX_URDF_BYTES = 50 * 1024 * 1024
+JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed", "floating", "planar")
+MAX_XML_DEPTH = 256  # libxml2's limit without huge_tree; URDFs nest 5 deep
 _DTD_REFUSED = (
     "{source} declares a DOCTYPE/entities, which URDFs never need; refusing it "
     "(external entities and entity expansion are not allowed): remove the <!DOCTYPE> block"
 )
+_XINCLUDE = ("http://www.w3.org/2001/XInclude", "http://www.w3.org/2003/XInclude")
 
 
 def _safe_parser() -> etree.XMLParser:
@@ -30,50 +46,370 @@ def _safe_parser() -> etree.XMLParser:
     )
 
 
-def read_urdf_bytes(path: str | Path) -> bytes:
-    """Read a URDF file; a missing, unreadable or oversized file is a :class:`StructPriorError`."""
+def read_regular_bytes(path: str | Path, what: str, hint: str, limit: int) -> bytes:
+    """Read an input file; missing, a directory, a pipe or device, unreadable or over ``limit``: one clear line.
+
+    The file is opened non-blocking and checked with fstat, so a named pipe or device is refused
+    without ever blocking on it or reading from it. ``hint`` is the fix a missing file's message names.
+    """
     p = Path(path)
-    if not p.is_file():
-        raise StructPriorError(f"URDF file not found: {p} (give a path to a .urdf file or a robot name)")
-    if p.stat().st_size > MAX_URDF_BYTES:
-        raise StructPriorError(f"{p} is larger than {MAX_URDF_BYTES // 2**20} MiB; refusing to parse it")
     try:
-        return p.read_bytes()
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK)
+    except FileNotFoundError:
+        raise StructPriorError(f"{what} not found: {p} ({hint})") from None
+    except IsADirectoryError:
+        raise StructPriorError(f"{p} is a directory, not a {what}; give the path of a file ({hint})") from None
     except OSError as exc:
         raise StructPriorError(f"cannot read {p}: {exc.strerror}") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise StructPriorError(f"{p} is a directory, not a {what}; give the path of a file ({hint})")
+        raise StructPriorError(f"{p} is {_kind(st.st_mode)}, not a {what}; give a path to a regular file")
+    with os.fdopen(fd, "rb") as fh:
+        if st.st_size > limit:
+            raise StructPriorError(f"{p} is larger than {limit // 2**20} MiB; refusing to read it as a {what}")
+        try:
+            return fh.read(limit + 1)
+        except OSError as exc:
+            raise StructPriorError(f"cannot read {p}: {exc.strerror}") from None
+
+
+def read_urdf_bytes(path: str | Path) -> bytes:
+    """Read a URDF file; a missing, non-regular, unreadable or oversized file is a :class:`StructPriorError`."""
+    return read_regular_bytes(path, "URDF file", "give a path to a .urdf file or a robot name", MAX_URDF_BYTES)
+
+
+def _has_dtd(tree: etree._ElementTree) -> bool:
+    info = tree.docinfo
+    return bool(info.doctype) or info.internalDTD is not None or info.externalDTD is not None
+
+
+class _Doctype(Exception):
+    """Raised by :class:`_DoctypeSpy` to stop the parse at a DOCTYPE."""
+
+
+class _DoctypeSpy:
+    """Parser target whose only callback fires at a real DOCTYPE (one in a comment is no DOCTYPE)."""
+
+    def doctype(self, *_):
+        raise _Doctype
+
+    def close(self) -> None:
+        return None
+
+
+def _declares_doctype(data: bytes) -> bool:
+    """Whether the document's parse meets a DOCTYPE, before any entity in its body is expanded."""
+    parser = etree.XMLParser(target=_DoctypeSpy(), resolve_entities=False, load_dtd=False, no_network=True)
+    try:
+        etree.parse(io.BytesIO(data), parser)
+    except _Doctype:
+        return True
+    except etree.XMLSyntaxError:  # broken before any DOCTYPE: the real parse below reports it
+        return False
+    return False
 
 
 def check_urdf_xml(data: bytes, source: str = "URDF") -> etree._Element:
-    """Parse ``data`` safely and return the ``<robot>`` root element (method §1 input check)."""
-    head = data.lower()
-    if b"<!doctype" in head or b"<!entity" in head:
+    """Parse ``data`` safely and return the ``<robot>`` root element (method §1.1 input check).
+
+    The DOCTYPE check is the parser's own (a DOCTYPE event, then the parsed tree's docinfo), so
+    ``<!ENTITY`` inside a comment is fine while a real DOCTYPE is refused in any encoding, before
+    the body is parsed (entity bombs never expand).
+    """
+    if _declares_doctype(data):
         raise StructPriorError(_DTD_REFUSED.format(source=source))
     try:
         tree = etree.parse(io.BytesIO(data), parser=_safe_parser())
     except etree.XMLSyntaxError as exc:
+        if "depth" in (exc.msg or "").lower():
+            raise StructPriorError(
+                f"{source} is nested more than {MAX_XML_DEPTH} elements deep; a URDF nests about 5 deep: "
+                "give a real URDF file"
+            ) from None
         raise StructPriorError(f"{source} is not well-formed XML ({exc.msg}); give a URDF file") from None
-    if tree.docinfo.doctype or tree.docinfo.internalDTD is not None:  # e.g. UTF-16 input
+    if _has_dtd(tree):
         raise StructPriorError(_DTD_REFUSED.format(source=source))
     root = tree.getroot()
-    if etree.QName(root).localname != "robot":
+    name = etree.QName(root)
+    if name.localname != "robot":
+        raise StructPriorError(f"{source} is XML but not a URDF: root element is <{name.localname}>, expected <robot>")
+    if name.namespace:
         raise StructPriorError(
-            f"{source} is XML but not a URDF: root element is <{etree.QName(root).localname}>, expected <robot>"
+            f"{source}: <robot> is in XML namespace '{name.namespace}', so no URDF element in it is recognised; "
+            "remove the xmlns attribute"
         )
+    for el in root.iter(tag=etree.Element):
+        if etree.QName(el).namespace in _XINCLUDE:
+            raise StructPriorError(f"{source} uses XInclude, which URDFs never need; remove the <xi:include> elements")
     return root
 
 
+# --- the kinematic model -------------------------------------------------------------------------
+def _floats(el: etree._Element, attr: str, default: str, where: str) -> None:
+    """Refuse an attribute that is not exactly three finite numbers (NaN would poison every transform)."""
+    text = el.get(attr, default)
+    try:
+        values = [float(v) for v in text.split()]
+    except ValueError:
+        values = []
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise StructPriorError(f'{where} has {attr}="{text}"; give three finite numbers')
+
+
+def _number(el: etree._Element, attr: str, where: str) -> None:
+    """An optional numeric attribute, when present, is one finite number."""
+    text = el.get(attr)
+    if text is None:
+        return
+    try:
+        ok = math.isfinite(float(text))
+    except ValueError:
+        ok = False
+    if not ok:
+        raise StructPriorError(f'{where} has {attr}="{text}"; give a finite number')
+
+
+def _check_joint(j: etree._Element, source: str, links: set[str]) -> tuple[str, str, str]:
+    """(name, parent, child) of a <joint>, after checking what yourdfpy would trip over."""
+    name = j.get("name")
+    if not name:
+        raise StructPriorError(f"{source} has a <joint> without a name; give every joint a name attribute")
+    ends = []
+    for tag in ("parent", "child"):
+        el = j.find(tag)
+        link = None if el is None else el.get("link")
+        if not link:
+            raise StructPriorError(f"joint '{name}' has no <{tag} link=\"...\"/>; every joint names its {tag} link")
+        if link not in links:
+            raise StructPriorError(
+                f"joint '{name}' names {tag} link '{link}', which is not declared; add <link name=\"{link}\"/>"
+            )
+        ends.append(link)
+    jtype = j.get("type")
+    if jtype not in JOINT_TYPES:
+        raise StructPriorError(f"joint '{name}' has type '{jtype}'; URDF joint types are {', '.join(JOINT_TYPES)}")
+    for origin in j.findall("origin"):
+        _floats(origin, "xyz", "0 0 0", f"joint '{name}' <origin>")
+        _floats(origin, "rpy", "0 0 0", f"joint '{name}' <origin>")
+    for tag, attrs in (("limit", ("lower", "upper", "effort", "velocity")), ("mimic", ("multiplier", "offset"))):
+        el = j.find(tag)
+        for attr in attrs if el is not None else ():
+            _number(el, attr, f"joint '{name}' <{tag}>")
+    axis = j.find("axis")
+    if axis is not None and j.get("type") != "fixed":
+        _floats(axis, "xyz", "1 0 0", f"joint '{name}' <axis>")
+        if all(float(v) == 0.0 for v in axis.get("xyz", "1 0 0").split()):
+            raise StructPriorError(
+                f"joint '{name}' has a zero <axis xyz=\"0 0 0\"/>; give the direction it moves along"
+            )
+    return name, ends[0], ends[1]
+
+
+def _unique(names: list[str], what: str, source: str) -> None:
+    seen: set[str] = set()
+    for n in names:
+        if n in seen:
+            raise StructPriorError(f"{source} declares {what} '{n}' twice; {what} names must be unique")
+        seen.add(n)
+
+
+def check_model(root: etree._Element, source: str = "URDF") -> None:
+    """The URDF's links and joints form a model yourdfpy and the chain walk can trust (method §1.1).
+
+    Unique names, every joint with a declared parent and child, one parent per link, finite origins
+    (links' too: yourdfpy turns every origin into a matrix) and non-zero joint axes. One pass, O(N).
+    """
+    link_names = [lk.get("name") for lk in root.findall("link")]
+    if any(not n for n in link_names):
+        raise StructPriorError(f"{source} has a <link> without a name; give every link a name attribute")
+    _unique(link_names, "link", source)
+    links = set(link_names)
+    joints = [_check_joint(j, source, links) for j in root.findall("joint")]
+    _unique([j[0] for j in joints], "joint", source)
+    parent_of: dict[str, str] = {}
+    for name, _, child in joints:
+        if child in parent_of:
+            raise StructPriorError(
+                f"link '{child}' has two parents (joints '{parent_of[child]}' and '{name}'); "
+                "a URDF is a tree: each link is the child of one joint"
+            )
+        parent_of[child] = name
+    for origin in root.iterfind("link//origin"):
+        _floats(origin, "xyz", "0 0 0", "a link <origin>")
+        _floats(origin, "rpy", "0 0 0", "a link <origin>")
+
+
 def load_urdf(path: str | Path) -> tuple[yourdfpy.URDF, str]:
-    """Load ``path`` as a yourdfpy URDF (kinematics only, no meshes) and return it with its sha256."""
+    """Load ``path`` as a yourdfpy URDF (kinematics only: no meshes, no scene graph) with its sha256.
+
+    No scene graph: yourdfpy's costs O(N²) per transform query; :mod:`structprior.chain` composes
+    the transforms itself in one pass.
+    """
     data = read_urdf_bytes(path)
     root = check_urdf_xml(data, source=str(path))
-    clean = etree.tostring(root)
+    check_model(root, source=str(path))
     try:
         urdf = yourdfpy.URDF.load(
-            io.BytesIO(clean),
-            build_scene_graph=True,
+            io.BytesIO(etree.tostring(root)),
+            build_scene_graph=False,
             load_meshes=False,
             load_collision_meshes=False,
         )
     except Exception as exc:  # yourdfpy raises many types on malformed models
         raise StructPriorError(f"{path} is not a valid URDF: {exc}".splitlines()[0]) from None
     return urdf, hashlib.sha256(data).hexdigest()
+
+
+# --- mesh files: which ones a loader may open ------------------------------------------------------
+MESH_SUFFIXES = (".stl", ".obj", ".dae", ".glb", ".gltf", ".ply")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+MAX_MESH_BYTES = 64 * 2**20  # the largest mesh in example-robot-data is 29 MB
+MAX_MESHES_TOTAL = 512 * 2**20  # over all references of one URDF
+
+
+@dataclass(frozen=True)
+class Skipped:
+    """A mesh or texture reference left out, and why."""
+
+    filename: str
+    reason: str
+
+
+def _package_roots(uris: Iterable[str], package_dirs: Iterable[Path]) -> dict[str, Path]:
+    """PKG → its folder, for each ``package://PKG/...`` that one of ``package_dirs`` holds (first wins)."""
+    roots: dict[str, Path] = {}
+    dirs = [Path(d) for d in package_dirs]
+    for uri in uris:
+        if not uri.startswith("package://"):
+            continue
+        pkg = uri[len("package://") :].split("/", 1)[0]
+        if pkg in roots or pkg in ("", ".", ".."):
+            continue
+        hit = next((d / pkg for d in dirs if (d / pkg).is_dir()), None)
+        if hit is not None:
+            roots[pkg] = hit.resolve()
+    return roots
+
+
+def _target(uri: str, here: Path, roots: dict[str, Path]) -> tuple[Path | None, str]:
+    """The path ``uri`` names (not yet resolved), or None and why it names none we may open."""
+    if uri.startswith("package://"):
+        pkg, _, rel = uri[len("package://") :].partition("/")
+        if pkg in ("", ".", ".."):
+            return None, f"'{pkg}' is not a package name"
+        if pkg not in roots:
+            return None, f"package '{pkg}' is in none of the robot's package folders"
+        return roots[pkg] / rel, ""
+    if uri.startswith("file://"):
+        uri = uri[len("file://") :]
+        if not uri.startswith("/"):
+            return None, "only file:///absolute/path URIs are supported"
+    elif "://" in uri:
+        return None, f"URI scheme '{uri.split('://', 1)[0]}' is not supported"
+    return here / uri, ""
+
+
+def _inside(path: Path, roots: Iterable[Path]) -> bool:
+    return any(path == r or r in path.parents for r in roots)
+
+
+def _check_file(path: Path, suffixes: tuple[str, ...], allowed: list[Path]) -> tuple[Path | None, int, str]:
+    """(resolved path, size, "") of a file a loader may open, else (None, 0, why not)."""
+    real = path.resolve()  # symlinks followed: a link pointing out of the tree counts as outside
+    if not _inside(real, allowed):
+        return None, 0, "outside the URDF's folder and its package folders"
+    if path.suffix.lower() not in suffixes or real.suffix.lower() not in (path.suffix.lower(), ""):
+        return None, 0, f"not a {'/'.join(s[1:] for s in suffixes)} file"
+    try:
+        st = real.stat()
+    except OSError:
+        return None, 0, "not found"
+    if not stat.S_ISREG(st.st_mode):
+        return None, 0, f"{_kind(st.st_mode)}, not a regular file"
+    if st.st_size > MAX_MESH_BYTES:
+        return None, 0, f"larger than {MAX_MESH_BYTES // 2**20} MiB"
+    # the loaders pick the format by suffix: keep the link's name when its target has none (blob caches)
+    return (real if real.suffix else path.absolute()), st.st_size, ""
+
+
+def sanitise_meshes(
+    urdf: str | Path, package_dirs: Iterable[Path] = (), *, visual_only: bool = False
+) -> tuple[bytes, list[Skipped]]:
+    """The URDF with every mesh/texture it may not read removed, the others as absolute paths.
+
+    Rule (issue 10, class 1): a ``<mesh filename>`` or ``<texture filename>`` stays only when it names a
+    regular file with a mesh (image) suffix, at most ``MAX_MESH_BYTES``, whose real path (symlinks
+    resolved) lies inside the URDF's folder or the folder of a package it names
+    (``package://PKG/...`` → ``DIR/PKG`` for the first ``DIR`` in ``package_dirs`` holding ``PKG``).
+    A skipped mesh takes its ``<visual>``/``<collision>`` with it. ``visual_only`` drops every
+    ``<collision>`` first (a viewer shows the visual model only).
+    """
+    urdf = Path(urdf)
+    root = check_urdf_xml(read_urdf_bytes(urdf), str(urdf))
+    if visual_only:
+        for el in list(root.iter("collision")):
+            el.getparent().remove(el)
+    here = urdf.absolute().parent
+    refs = [el for el in root.iter("mesh", "texture") if el.get("filename") is not None]
+    roots = _package_roots((el.get("filename").strip() for el in refs), package_dirs)
+    allowed = [here.resolve(), *roots.values()]
+    skipped, total = [], 0
+    for el in refs:
+        uri = el.get("filename").strip()
+        path, why = _target(uri, here, roots)
+        size = 0
+        if path is not None:
+            path, size, why = _check_file(path, MESH_SUFFIXES if el.tag == "mesh" else IMAGE_SUFFIXES, allowed)
+        if path is not None and total + size > MAX_MESHES_TOTAL:
+            path, why = None, f"the URDF's meshes together exceed {MAX_MESHES_TOTAL // 2**20} MiB"
+        if path is None:
+            skipped.append(Skipped(uri, why))
+            _drop(el)
+        else:
+            total += size
+            el.set("filename", str(path))
+    return etree.tostring(root, xml_declaration=True, encoding="utf-8"), skipped
+
+
+def _drop(el: etree._Element) -> None:
+    """Remove a mesh with the <visual>/<collision> holding it (a geometry needs a shape), or a texture."""
+    if el.tag == "mesh":
+        holder = next((a for a in el.iterancestors() if a.tag in ("visual", "collision")), el)
+    else:
+        holder = el
+    if holder.getparent() is not None:
+        holder.getparent().remove(holder)
+
+
+def skipped_warning(urdf: str | Path, skipped: list[Skipped]) -> str:
+    """One warning line naming the skipped files and the rule (untrusted names escaped)."""
+    listed = "; ".join(f"{s.filename} ({s.reason})" for s in skipped)
+    return printable(
+        f"structprior: warning: {Path(urdf).name}: skipped {len(skipped)} mesh/texture file(s) it may not read: "
+        f"{listed}. Only regular {', '.join(MESH_SUFFIXES)} files up to {MAX_MESH_BYTES // 2**20} MiB inside the "
+        "URDF's folder or its package folders are read"
+    )
+
+
+@contextlib.contextmanager
+def mesh_safe_urdf(
+    urdf: str | Path, package_dirs: Iterable[Path] = (), *, copy_always: bool = True, visual_only: bool = False
+) -> Iterator[Path]:
+    """A URDF path a mesh-reading loader (Rerun, PyBullet) may open: a sanitised temporary copy.
+
+    Prints one warning line on stderr when something was skipped. With ``copy_always=False`` a URDF
+    with nothing to skip is yielded as is, so a loader sees exactly the file it always saw.
+    """
+    text, skipped = sanitise_meshes(urdf, package_dirs, visual_only=visual_only)
+    if skipped:
+        print(skipped_warning(urdf, skipped), file=sys.stderr)
+    if not skipped and not copy_always:
+        yield Path(urdf)
+        return
+    with tempfile.TemporaryDirectory(prefix="structprior-urdf-") as tmp:
+        safe = Path(tmp) / Path(urdf).name
+        safe.write_bytes(text)
+        yield safe

@@ -75,3 +75,58 @@ def test_pinocchio_arm_takes_angles_for_continuous_joints(write_urdf):
     q = np.array([0.7, -0.4])
     assert np.allclose(arms["continuous"].fk(q), arms["revolute"].fk(q), atol=1e-12)
     assert np.allclose(arms["continuous"].jacobian(q), arms["revolute"].jacobian(q), atol=1e-12)
+
+
+def test_long_serial_chain_is_linear(write_urdf):
+    """Issue 10, class 2: 2000 joints took minutes (yourdfpy re-multiplied the path per frame)."""
+    import time
+
+    n = 2000
+    path = write_urdf(urdf_text([(f"j{i}", "revolute", f"l{i}", f"l{i + 1}", "0 0 0.1") for i in range(n)]))
+    t0 = time.perf_counter()
+    chain = extract_chain(path)
+    assert time.perf_counter() - t0 < 5.0
+    assert chain.n == n and np.allclose(chain.origins[:, 2], 0.1 * np.append(np.arange(1, n + 1), n))  # ee = last child
+
+
+@pytest.mark.parametrize(
+    "joints,ee,words",
+    [
+        (
+            [
+                ("j1", "revolute", "base", "a", "0 0 1"),
+                ("ja", "revolute", "b", "a2", "0 0 1"),
+                ("jb", "revolute", "a2", "b", "0 0 1"),
+            ],
+            "a2",
+            ["cycle"],
+        ),
+        (
+            [
+                ("j1", "revolute", "base", "a", "0 0 1"),
+                ("j2", "revolute", "a", "b", "0 0 1"),
+                ("j3", "revolute", "base", "b", "0 0 1"),
+            ],
+            None,
+            ["'b' has two parents", "j2", "j3"],
+        ),
+        ([("j1", "revolute", "base", "a", "0 0 1"), ("j1", "revolute", "a", "b", "0 0 1")], None, ["joint 'j1' twice"]),
+        ([("j1", "revolute", "base", "a", "nan 0 1"), ("j2", "revolute", "a", "b", "0 0 1")], None, ["j1", "xyz"]),
+    ],
+)
+def test_broken_trees_are_named(write_urdf, joints, ee, words):
+    from structprior import StructPriorError
+
+    with pytest.raises(StructPriorError) as exc:
+        extract_chain(write_urdf(urdf_text(joints)), ee=ee)
+    assert all(w in str(exc.value) for w in words), str(exc.value)
+
+
+def test_zero_axis_and_immovable_joint_are_refused(write_urdf):
+    from structprior import StructPriorError
+
+    text = urdf_text([("j1", "revolute", "base", "a", "0 0 0.3"), ("j2", "revolute", "a", "b", "0 0 0.3")])
+    with pytest.raises(StructPriorError, match="j1.*zero <axis"):
+        extract_chain(write_urdf(text.replace('<axis xyz="0 0 1"/>', '<axis xyz="0 0 0"/>', 1)))
+    with pytest.raises(StructPriorError, match="j1.*cannot move"):
+        extract_chain(write_urdf(text.replace('lower="-1" upper="1"', 'lower="0.2" upper="0.2"', 1)))

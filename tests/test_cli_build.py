@@ -130,3 +130,20 @@ def test_console_script_exit_code(tmp_path):
         cwd=ROOT,
     )
     assert r.returncode == 2 and "Traceback" not in r.stderr and "not found" in r.stderr
+
+
+def test_outputs_checked_before_any_work(capsys, write_urdf, tmp_path):
+    p = write_urdf(urdf_text([("j1", "revolute", "base", "a", "0 0 0.3"), ("j2", "revolute", "a", "b", "0 0 0.3")]))
+    before = p.read_bytes()
+    _bad(capsys, ["build", str(p), "--out", str(p)], "input")
+    _bad(capsys, ["build", str(p), "--out", str(tmp_path / "x"), "--rerun", str(tmp_path / "x")], "--rerun")
+    _bad(capsys, ["build", str(p), "--out", str(tmp_path)], "directory")
+    assert p.read_bytes() == before and not (tmp_path / "x").exists()
+
+
+def test_names_are_escaped_and_comments_may_mention_entities(capsys, write_urdf):
+    text = urdf_text([("j1", "revolute", "base", "a", "0 0 0.3"), ("j2", "revolute", "a", "b", "0 0 0.3")])
+    text = text.replace('name="j1"', 'name="j1&#10;forged line\u009b2J"')
+    text = text.replace("<robot", '<!-- an <!ENTITY x "y"> in a comment is no DOCTYPE -->\n<robot')
+    code, stdout, _ = run(["build", str(write_urdf(text)), "--out", str(write_urdf("", "p.json"))], capsys)
+    assert code == 0 and "j1\\nforged line\\x9b2J" in stdout and "\u009b" not in stdout

@@ -106,3 +106,52 @@ def test_other_schema_version_and_bad_shapes_are_clear_errors(paper, tmp_path):
 def test_prior_matrices_are_read_only(paper):
     with pytest.raises(ValueError):
         paper.P[0, 0] = 1.0
+
+
+@pytest.mark.parametrize(
+    "change,word",
+    [
+        ({"velocity_bound": float("nan")}, "velocity_bound"),
+        ({"velocity_bound": -1.0}, "velocity_bound"),
+        ({"joint_names": ("a", "a", "b", "c", "d", "e", "f")}, "twice"),
+        ({"joint_types": ("revolute",) * 6 + ("banana",)}, "joint_types"),
+        ({"source": ["not", "a", "dict"]}, "source"),
+        ({"P": np.full((7, 7), np.inf)}, "'P'"),
+    ],
+)
+def test_build_and_load_refuse_the_same(paper, tmp_path, change, word):
+    """One check (check_prior) runs on every construction: what build would write, load refuses too."""
+    from dataclasses import replace
+
+    with pytest.raises(StructPriorError, match=word):
+        replace(paper, **change)
+    d = paper.to_dict()
+    d.update(
+        {
+            k: v.tolist() if isinstance(v, np.ndarray) else list(v) if isinstance(v, tuple) else v
+            for k, v in change.items()
+        }
+    )
+    (tmp_path / "bad.json").write_text(json.dumps(d))
+    with pytest.raises(StructPriorError, match=word):
+        StructuralPrior.load(tmp_path / "bad.json")
+
+
+def test_hostile_json_is_one_line(paper, tmp_path):
+    p = tmp_path / "p.json"
+    p.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(StructPriorError, match="nested too deeply"):
+        StructuralPrior.load(p)
+    p.write_text(paper.to_json().replace('"velocity_bound": 1.5', '"velocity_bound": 1' + "0" * 5000))
+    with pytest.raises(StructPriorError, match="4300 digits"):
+        StructuralPrior.load(p)
+    with pytest.raises(StructPriorError, match="is a directory"):
+        StructuralPrior.load(tmp_path)
+
+
+def test_single_joint_chain_says_so(tmp_path):
+    from tests.conftest import urdf_text
+
+    (tmp_path / "one.urdf").write_text(urdf_text([("j1", "revolute", "base", "a", "0 0 0.3")]))
+    with pytest.raises(StructPriorError, match="one actuated joint"):
+        build_prior(extract_chain(tmp_path / "one.urdf"))

@@ -107,6 +107,7 @@ def test_find_package_dirs(tmp_path):
     share = tmp_path / "share"
     (share / "pkg_a" / "meshes").mkdir(parents=True)
     (share / "pkg_a" / "urdf").mkdir()
+    (share / "pkg_a" / "package.xml").write_text("<package/>")  # a real package: one the loaders may read
     text = urdf_text([("j1", "revolute", "b", "l1", "0 0 0.3"), ("j2", "revolute", "l1", "l2", "0.3 0 0")])
     meshes = (
         '<link name="l2"><visual><geometry><mesh filename="package://pkg_a/meshes/a.obj"/></geometry></visual>'
@@ -115,6 +116,11 @@ def test_find_package_dirs(tmp_path):
     urdf = share / "pkg_a" / "urdf" / "r.urdf"
     urdf.write_text(text.replace('<link name="l2"/>', meshes))
     assert robots.auto.find_package_dirs(urdf) == (share, urdf.parent)
+    # an ancestor folder named in a URI is no package without package.xml: it must not open that tree
+    urdf.write_text(
+        text.replace('<link name="l2"/>', f'<link name="l2">{meshes.replace("pkg_a", tmp_path.name)}</link>')
+    )
+    assert robots.auto.find_package_dirs(urdf) == (urdf.parent,)
 
 
 def test_overrides_applied(iiwa):

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import sys
-from collections.abc import Callable
+import tempfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import robots
@@ -46,6 +49,88 @@ def chain_and_prior(
         chain = extract_chain(path, ee=ee, base=base)
         prior = build_prior(chain, preset)
     return chain, prior, spec if use_spec else None
+
+
+def probe_folder(path: str | Path, flag: str) -> None:
+    """Refuse an output whose existing folder takes no new file (read-only, /proc), before any work.
+
+    A real create-and-remove, not os.access: root passes every access check yet cannot write /proc.
+    A folder that does not exist yet is created by the write itself.
+    """
+    folder = Path(path).absolute().parent
+    if not folder.is_dir():
+        return
+    try:
+        fd, name = tempfile.mkstemp(dir=folder, prefix=f".{Path(path).name}.", suffix=".probe")
+    except OSError as exc:
+        raise StructPriorError(
+            f"{flag} {path}: cannot write in {folder} ({exc.strerror}); pick another folder"
+        ) from None
+    os.close(fd)
+    os.unlink(name)
+
+
+#: free space a recording's disk must have before we start one (a prior recording is ~1 MiB, an inspect one a few)
+MIN_FREE_BYTES = 64 * 2**20
+
+
+def check_free_space(path: str | Path, flag: str, need: int = MIN_FREE_BYTES) -> None:
+    """Refuse, before any work, a recording on a (nearly) full disk.
+
+    Why: when a write fails mid-recording, Rerun's file sink can block the process forever (its
+    writer thread dies while the logging thread waits on it), so a full disk must be caught first.
+    """
+    folder = Path(path).absolute().parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        st = os.statvfs(folder)
+    except OSError:
+        return  # no statistics (some network file systems): the write itself will tell
+    free = st.f_bavail * st.f_frsize
+    if free < need:
+        raise StructPriorError(
+            f"{flag} {path}: only {free / 2**20:.1f} MiB free on that disk, a recording needs up to "
+            f"{need // 2**20} MiB; free some space or pick another disk"
+        )
+
+
+@contextlib.contextmanager
+def staged_output(path: str | Path, flag: str) -> Iterator[Path]:
+    """A fresh temp path beside ``path`` to write into; renamed over ``path`` only when the block succeeds.
+
+    Why: Rerun's save sink writes straight into its target, so a failed recording (disk full, a
+    refused write) would otherwise leave the old file destroyed. Here the old file survives any
+    failure, and the failure is one :class:`StructPriorError` line.
+    """
+    p = Path(path)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp.rrd")
+        os.close(fd)
+    except OSError as exc:
+        raise StructPriorError(f"{flag} {p}: cannot write in that folder ({exc.strerror}); pick another path") from None
+    tmp, done = Path(name), False
+    try:
+        yield tmp
+        if tmp.stat().st_size == 0:
+            raise StructPriorError(f"{flag} {p}: nothing was written; check free space and try again")
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; give the file ordinary permissions
+        os.replace(tmp, p)
+        done = True
+    except OSError as exc:
+        raise StructPriorError(
+            f"cannot write {flag} {p}: {exc.strerror or exc}; pick another path or free space"
+        ) from None
+    except RuntimeError as exc:  # rerun's file sink reports a failed write ("File-writer thread ...") this way
+        if "file" not in str(exc).lower() and "write" not in str(exc).lower():
+            raise
+        raise StructPriorError(f"cannot write {flag} {p}: {str(exc).splitlines()[0]}; check free space") from None
+    finally:
+        if not done:
+            tmp.unlink(missing_ok=True)
 
 
 def run_cli(main: Callable[[list[str] | None], int], prog: str) -> Callable[[list[str] | None], int]:

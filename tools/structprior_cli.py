@@ -3,34 +3,40 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from structprior.errors import StructPriorError
+from structprior.errors import StructPriorError, printable
+from structprior.files import check_distinct_outputs, check_output_path
 from structprior.prior import PRESETS, StructuralPrior
-from tools.common import chain_and_prior, resolve_robot, run_cli
+from tools.common import chain_and_prior, check_free_space, probe_folder, resolve_robot, run_cli, staged_output
+
+#: the summary prints the N×N matrices only up to this N (a 2000-joint arm would print 4 M numbers)
+MAX_PRINTED_MATRIX = 24
 
 
 def summary(prior: StructuralPrior) -> str:
-    """Readable joint table and the matrices with 2 decimals."""
+    """Readable joint table and the matrices with 2 decimals; names from the file escaped (untrusted)."""
     src = prior.source
     lines = [
-        f"robot: {Path(src.get('urdf', '?')).name}  base: {src.get('base')}  ee: {src.get('ee')}  "
-        f"preset: {src.get('preset')}  N = {prior.n}",
-        f"sha256: {src.get('urdf_sha256', '')[:16]}…  velocity bound {prior.velocity_bound:g} rad/s  "
+        f"robot: {printable(Path(src.get('urdf', '?')).name)}  base: {printable(str(src.get('base')))}  "
+        f"ee: {printable(str(src.get('ee')))}  preset: {printable(str(src.get('preset')))}  N = {prior.n}",
+        f"sha256: {printable(src.get('urdf_sha256', '')[:16])}…  velocity bound {prior.velocity_bound:g} rad/s  "
         f"workspace scale {prior.workspace_scale:.3f} m",
         "",
         f"{'#':>2}  {'joint':<24} {'type':<10} {'lower°':>8} {'upper°':>8} {'r°':>7} {'l mm':>7} {'w':>5}",
     ]
     for i, name in enumerate(prior.joint_names):
         lines.append(
-            f"{i + 1:>2}  {name:<24} {prior.joint_types[i]:<10} {math.degrees(prior.lower[i]):8.1f} "
+            f"{i + 1:>2}  {printable(name):<24} {prior.joint_types[i]:<10} {math.degrees(prior.lower[i]):8.1f} "
             f"{math.degrees(prior.upper[i]):8.1f} {prior.r[i]:7.1f} {prior.l[i] * 1000:7.1f} {prior.w[i]:5.2f}"
         )
+    if prior.n > MAX_PRINTED_MATRIX:
+        lines += ["", f"D, C, S, P: {prior.n}×{prior.n}, not printed for N > {MAX_PRINTED_MATRIX}; see the JSON file"]
+        return "\n".join(lines)
     for key, title in (("D", "path distance"), ("C", "range coupling"), ("S", "symmetry"), ("P", "P = C − D + S")):
         lines += ["", f"{key} ({title})", _matrix(getattr(prior, key))]
     return "\n".join(lines)
@@ -45,26 +51,53 @@ def default_out(name_or_path: str) -> Path:
     return Path(f"{spec.name if spec else path.stem}.prior.json")
 
 
+def check_outputs(inputs: list[Path], out: Path, rerun: Path | None = None, *, recording: bool = False) -> None:
+    """Refuse, before any work, outputs that would destroy an input, each other, or a non-file.
+
+    ``recording``: ``out`` is a Rerun recording (``inspect``), which also needs free disk space.
+    """
+    check_output_path(out, inputs=inputs, flag="--out")
+    probe_folder(out, "--out")
+    if recording:
+        check_free_space(out, "--out")
+    if rerun is not None:
+        check_output_path(rerun, inputs=inputs, flag="--rerun")
+        probe_folder(rerun, "--rerun")
+        check_free_space(rerun, "--rerun")
+        check_distinct_outputs(out=out.resolve(), rerun=rerun.resolve())  # resolved: `x` and `d/../x` are one file
+
+
+def policy_inputs(policy: Path) -> list[Path]:
+    """A checkpoint, or a run folder with every file in it but recordings: what --out must not overwrite."""
+    if not policy.is_dir():
+        return [policy]
+    return [policy, *(f for f in policy.iterdir() if f.is_file() and f.suffix != ".rrd")]
+
+
 def cmd_build(args: argparse.Namespace) -> int:
+    _, urdf = resolve_robot(args.robot)
+    out = Path(args.out) if args.out is not None else default_out(args.robot)
+    rerun = Path(args.rerun) if args.rerun is not None else None
+    check_outputs([urdf], out, rerun)
     _, prior, _ = chain_and_prior(args.robot, ee=args.ee, base=args.base, preset=args.preset)
-    out = Path(args.out) if args.out else default_out(args.robot)
     prior.save(out)
     if args.json:
-        print(json.dumps(prior.to_dict(), indent=1))
+        print(prior.to_json(), end="")
     else:
         print(summary(prior))
-        print(f"\nwrote {out}")
-    if args.rerun:
+        print(f"\nwrote {printable(str(out))}")
+    if rerun is not None:
         from tools.viz import log_prior_recording
 
-        log_prior_recording(prior, args.rerun)
-        print(f"wrote {args.rerun}  (open with: rerun {args.rerun})")
+        with staged_output(rerun, "--rerun") as tmp:
+            log_prior_recording(prior, tmp)
+        print(f"wrote {printable(str(rerun))}  (open with: rerun {printable(str(rerun))})")
     return 0
 
 
 def cmd_show(args: argparse.Namespace) -> int:
     prior = StructuralPrior.load(args.prior)
-    print(json.dumps(prior.to_dict(), indent=1) if args.json else summary(prior))
+    print(prior.to_json() if args.json else summary(prior), end="\n" if not args.json else "")
     return 0
 
 
@@ -76,6 +109,9 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
     if args.episodes <= 0:
         raise StructPriorError(f"--episodes must be positive, got {args.episodes}")
+    inputs = [] if args.policy == "dls" else policy_inputs(Path(args.policy))
+    if args.out is not None:
+        check_outputs(inputs, Path(args.out), recording=True)
     if args.policy == "dls":
         spec, task = robots.resolve(args.robot or "iiwa"), None
         env = TrackingEnv(spec)
@@ -89,11 +125,14 @@ def cmd_inspect(args: argparse.Namespace) -> int:
             raise StructPriorError(f"{args.policy} is a policy for robot '{cfg.robot}', not '{args.robot}'")
         spec, actor, label, task = robots.RobotSpec.from_dict(cfg.robot_spec), policy.actor, cfg.actor, cfg.task
     out = Path(args.out or f"inspect_{label}_{spec.name}.rrd")
-    rows = inspect_recording(policy, actor, spec, out, args.episodes, task)
+    check_outputs(inputs, out, recording=True)
+    with staged_output(out, "--out") as tmp:
+        rows = inspect_recording(policy, actor, spec, tmp, args.episodes, task)
     for i, m in enumerate(rows):
         rmse, dev = m["rmse"] * 1000, m["max_deviation"] * 1000
         print(f"episode {i}: success {m['success']:.0f}  RMSE {rmse:.1f} mm  max dev {dev:.1f} mm")
-    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)  (open with: rerun {out})")
+    shown = printable(str(out))
+    print(f"wrote {shown} ({out.stat().st_size / 1e6:.1f} MB)  (open with: rerun {shown})")
     return 0
 
 
