@@ -44,6 +44,7 @@ from tools.common import resolve_robot  # noqa: E402
 MATRICES = {"D": "path distance", "C": "range coupling", "S": "symmetry", "P": "P = C − D + S"}
 CONTROL = "control_step"  # the timeline on which rollouts play
 STEP = "step"  # the training-step timeline
+MAX_LABELLED = 24  # joints labelled on a heatmap's axes (beyond: every k-th), and its size cap
 HEATMAP_DPI = 150  # reads when a tile is maximised; a PNG of a 7-joint matrix is ~60 KB
 ROW_I_COL_J = rrb.TensorSliceSelection(
     width=rr.encodings.TensorDimensionSelection(1), height=rr.encodings.TensorDimensionSelection(0)
@@ -109,11 +110,13 @@ def short_names(names) -> list[str]:
 def heatmap_png(m: np.ndarray, names, title: str, vmax: float) -> bytes:
     """A labelled heatmap (joint names on both axes, values in the cells) as PNG bytes, on ±vmax."""
     n = len(names)
-    fig, ax = plt.subplots(figsize=(1.3 + 0.62 * n, 1.0 + 0.55 * n), dpi=HEATMAP_DPI)
-    im = ax.imshow(m, cmap="coolwarm", vmin=-vmax, vmax=vmax)
-    labels = short_names(names)
-    ax.set_xticks(range(n), labels, rotation=45, ha="right", fontsize=7)
-    ax.set_yticks(range(n), labels, fontsize=7)
+    side = min(n, MAX_LABELLED)  # a long chain gets a bounded picture: every k-th joint labelled
+    fig, ax = plt.subplots(figsize=(1.3 + 0.62 * side, 1.0 + 0.55 * side), dpi=HEATMAP_DPI)
+    im = ax.imshow(m, cmap="coolwarm", vmin=-vmax, vmax=vmax, interpolation="nearest")
+    every = -(-n // MAX_LABELLED)
+    ticks, labels = list(range(0, n, every)), short_names(names)[::every]
+    ax.set_xticks(ticks, labels, rotation=45, ha="right", fontsize=7)
+    ax.set_yticks(ticks, labels, fontsize=7)
     ax.set_xlabel("j", fontsize=7)
     ax.set_ylabel("i", fontsize=7)
     if n <= 12:

@@ -309,6 +309,12 @@ def hang_chain_300(tmp: Path) -> Result:
     return _build(_robot(tmp, _serial(300)))
 
 
+@case(2, expect="handled", check=_ok_prior(200), isolate=True, limit_s=90)
+def hang_chain_200_recording(tmp: Path) -> Result:
+    """`--rerun` on a 200-joint chain: the heatmaps stay bounded in size (it drew 19k-pixel figures)."""
+    return _build(_robot(tmp, _serial(200)), "--rerun", tmp / "c.rrd")
+
+
 @case(2, check=_says("cycle"), isolate=True, limit_s=30)
 def hang_cycle_with_ee(tmp: Path) -> Result:
     text = urdf_text(
