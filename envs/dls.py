@@ -41,9 +41,12 @@ class DLSController:
         env = env.unwrapped
         return cls(env.kin, env.a_max, env.cfg, layout=env.layout, **kw)
 
-    def reset(self, obs: np.ndarray) -> None:
+    def reset(self, obs: np.ndarray, info: dict | None = None) -> None:
+        """Start the clock; the line starts at the reset's ``info["p_ref"]`` (p_0) when given, else at
+        the observed end-effector (the same unless the reference starts elsewhere: stability study)."""
         self.t = 0
-        self.p0 = np.asarray(self.layout.get(obs, "p_ee"), dtype=float)
+        p0 = info.get("p_ref") if isinstance(info, dict) else None
+        self.p0 = np.asarray(self.layout.get(obs, "p_ee") if p0 is None else p0, dtype=float)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         T, dt, get = self.cfg.reference_horizon, self.cfg.control_dt, self.layout.get

@@ -1,13 +1,15 @@
 """Run any policy on a robot's fixed held-out targets and summarise method §7 metrics (mean ± std).
 
 A policy is anything that satisfies :class:`Policy` — ``act(obs) → action`` — or a bare callable;
-``reset(obs)``, when present, is called at each episode start. Held-out episode i uses
+``reset(obs)`` (or ``reset(obs, info)``, which also gets the reset's ``info``, e.g. ``p_ref`` = the
+reference's start p_0), when present, is called at each episode start. Held-out episode i uses
 ``reset(seed=HELD_OUT_SEED + i)``; training never draws these seeds (its first reset is seeded
 2³² + a hash of the run seed, and later resets continue that stream).
 """
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Callable, Iterable
 from typing import Protocol, runtime_checkable
@@ -38,12 +40,28 @@ def _act_fn(policy) -> Callable[[np.ndarray], np.ndarray]:
     return policy.act if hasattr(policy, "act") else policy
 
 
-def run_episode(env: TrackingEnv, policy, seed: int, init_noise_std: float = 0.0) -> EpisodeRecorder:
+def _takes_info(reset) -> bool:
+    try:
+        params = list(inspect.signature(reset).parameters.values())
+    except (TypeError, ValueError):
+        return False
+    positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    return len(positional) >= 2 or any(p.kind is p.VAR_POSITIONAL for p in params)
+
+
+def run_episode(
+    env: TrackingEnv, policy, seed: int, init_noise_std: float = 0.0, reference_start: str = "start"
+) -> EpisodeRecorder:
+    """One episode; ``reference_start="home"``: the reference line starts at the unperturbed home
+    end-effector position, not at the (perturbed) start — how the stability study runs (method §7)."""
     act = _act_fn(policy)
     rec = EpisodeRecorder(env.layout, env.cfg)
-    obs, info = env.reset(seed=seed, options={"init_noise_std": init_noise_std})
+    options = {"init_noise_std": init_noise_std}
+    if reference_start != "start":
+        options["reference_start"] = reference_start
+    obs, info = env.reset(seed=seed, options=options)
     if hasattr(policy, "reset"):
-        policy.reset(obs)
+        policy.reset(obs, info) if _takes_info(policy.reset) else policy.reset(obs)
     rec.reset(obs, info)
     done = False
     while not done:
@@ -66,23 +84,37 @@ def summarize(rows: Iterable[dict[str, float]]) -> dict[str, dict[str, float]]:
 
 
 def run_episodes(
-    env: TrackingEnv, policy, episodes: int = 20, init_noise_std: float = 0.0, seed0: int = HELD_OUT_SEED
+    env: TrackingEnv,
+    policy,
+    episodes: int = 20,
+    init_noise_std: float = 0.0,
+    seed0: int = HELD_OUT_SEED,
+    reference_start: str = "start",
 ) -> list[EpisodeRecorder]:
-    return [run_episode(env, policy, seed0 + i, init_noise_std) for i in range(episodes)]
+    return [run_episode(env, policy, seed0 + i, init_noise_std, reference_start) for i in range(episodes)]
 
 
 def evaluate_policy(
-    env: TrackingEnv, policy, episodes: int = 20, init_noise_std: float = 0.0, seed0: int = HELD_OUT_SEED
+    env: TrackingEnv,
+    policy,
+    episodes: int = 20,
+    init_noise_std: float = 0.0,
+    seed0: int = HELD_OUT_SEED,
+    reference_start: str = "start",
 ) -> tuple[dict[str, dict[str, float]], list[dict[str, float]]]:
-    rows = [r.metrics() for r in run_episodes(env, policy, episodes, init_noise_std, seed0)]
+    rows = [r.metrics() for r in run_episodes(env, policy, episodes, init_noise_std, seed0, reference_start)]
     return summarize(rows), rows
 
 
 def stability_study(
     env: TrackingEnv, policy, episodes: int = 20, levels: Iterable[float] = STABILITY_LEVELS
 ) -> dict[float, dict[str, dict[str, float]]]:
-    """method §7: the same held-out targets at each initial joint perturbation σ_q."""
-    return {float(s): evaluate_policy(env, policy, episodes, init_noise_std=s)[0] for s in levels}
+    """method §7: the same held-out targets at each initial joint perturbation σ_q; the arm starts
+    perturbed and the reference line starts at the unperturbed home end-effector position, so the
+    policy has an error to recover from (``reference_start="home"``)."""
+    return {
+        float(s): evaluate_policy(env, policy, episodes, init_noise_std=s, reference_start="home")[0] for s in levels
+    }
 
 
 def format_table(summaries: dict[str, dict[str, dict[str, float]]]) -> str:

@@ -19,14 +19,15 @@ steps and ends *truncated* (unless ``terminate_on_success``). Reward, reference 
 Inputs (``envs.inputs``; bad ones raise a one-line ``ValueError``): an action is N real numbers
 (array, list, tuple or tensor; a tensor is detached), shape (N,) exactly; NaN/inf are refused and a
 finite value beyond ±a_max is clipped to it. ``reset(seed=…)`` takes None or an integer ≥ 0 (any
-size); ``options`` may hold ``goal`` (three finite numbers within the arm's reach) and
+size); ``options`` may hold ``goal`` (three finite numbers within the arm's reach),
 ``init_noise_std`` (≥ 0) and ``reference_start`` (``"start"``, the default: the reference line
 starts where the arm starts; ``"home"``: it starts at the unperturbed home end-effector position,
-so a perturbed start is off the line — the stability study, method §7) only. Once an episode has ended (``terminated`` or ``truncated``),
-``step()`` raises :class:`~envs.inputs.ResetNeededError` (a ``ValueError`` and Gymnasium's
-``ResetNeeded``) until ``reset()``, as it does before the first reset: Gymnasium's vector envs and
-wrappers reset an ended episode, never step it. ``close()`` may be called twice; ``step``/``reset``
-after it raise :class:`~envs.inputs.EnvClosedError`.
+so a perturbed start is off the line — the stability study, method §7) only. Once an episode
+has ended (``terminated`` or ``truncated``), ``step()`` raises
+:class:`~envs.inputs.ResetNeededError` (a ``ValueError`` and Gymnasium's ``ResetNeeded``) until
+``reset()``, as it does before the first reset: Gymnasium's vector envs and wrappers reset an
+ended episode, never step it. ``close()`` may be called twice; ``step``/``reset`` after it raise
+:class:`~envs.inputs.EnvClosedError`.
 """
 
 from __future__ import annotations
