@@ -44,26 +44,26 @@ class SHACConfig:
     """Every SHAC setting; the defaults are what worked on the tracking task here (method §9),
     the paper's value (DiffRL's Ant config) in brackets where it differs."""
 
-    horizon: int = 32  # h, steps per window [32]
+    horizon: int = 16  # h, steps per window [32]
     gamma: float = 0.99  # discount γ [0.99]
     lam: float = 0.95  # TD(λ) of the critic targets [0.95]
-    actor_lr: float = 2e-3  # Adam, start of the linear decay [2e-3]
+    actor_lr: float = 5e-4  # Adam, start of the linear decay [2e-3]
     critic_lr: float = 2e-3  # Adam, start of the linear decay [2e-3]
     lr_final: float = 1e-5  # both rates decay linearly to this over ``lr_decay_windows`` [1e-5]
     lr_decay_windows: int = 0  # windows (learn calls) of the linear decay; 0 = constant rates
     betas: tuple = (0.7, 0.95)  # Adam β₁, β₂ of both optimisers [(0.7, 0.95)]
     grad_clip: float = 1.0  # max ‖∇θ L_π‖ and ‖∇ L_V‖ [1.0]
-    critic_iterations: int = 16  # passes over the window's data per critic fit [16]
+    critic_iterations: int = 8  # passes over the window's data per critic fit [16]
     critic_batches: int = 4  # minibatches per pass (h·E / this samples each) [4]
     critic_hidden: int = 128  # V(s): 2 hidden layers (Linear → LayerNorm → ELU) [64, 64]
     target_alpha: float = 0.2  # α of θ' ← α θ' + (1 − α) θ: the share of the old target kept [0.2]
     reward_scale: float = 1.0  # r ← this · r in both losses [1]
     noise_std: float = 0.0  # σ of reparameterised noise on the pre-tanh output u: a = a_max tanh(u + σε)
-    preact_reg: float = 0.0  # λ_u mean(u²) added to L_π (as TD3's, method §5) [not in the paper]
+    preact_reg: float = 0.01  # λ_u mean(u²) added to L_π (as TD3's, method §5) [not in the paper]
     obs_norm: bool = True  # normalise the critic's input by the running mean/std [obs_rms: True]
     bootstrap_grad: float = 1.0  # scale of ∇ through V'(s_end) into the actions (1 = SHAC, 0 = a constant)
     stagger: bool = True  # desynchronise the envs' episodes at the first window (see SHAC.stagger)
-    policy_feedback_grad: bool = True  # backpropagate through the actor's input s_t (False: open-loop gradient)
+    policy_feedback_grad: bool = False  # backpropagate through the actor's input s_t (False: open-loop gradient)
 
     def __post_init__(self):
         check_fields(self, SHAC_RANGES, "shac.")

@@ -1,7 +1,7 @@
 """SHAC (method §9) through the kinematic twin, against wall-clock, evaluated in PyBullet.
 
     .venv/bin/python benchmarks/bench_shac.py [--actors gt mlp] [--robot iiwa] [--task tracking]
-        [--minutes 5] [--num-envs 64] [--eval-every 1] [--eval-episodes 10] [--seed 0]
+        [--minutes 5] [--num-envs 16] [--eval-every 1] [--eval-episodes 10] [--seed 0]
         [--set shac.horizon=32 ...] [--out runs/bench_shac] [--record]
     .venv/bin/python benchmarks/bench_shac.py --plot runs/bench_shac   # redraw curves from the JSON
 
@@ -203,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--robot", default="iiwa")
     ap.add_argument("--task", default="tracking")
     ap.add_argument("--minutes", type=float, default=5.0, help="training wall-clock per actor")
-    ap.add_argument("--num-envs", type=int, default=64)
+    ap.add_argument("--num-envs", type=int, default=16)
     ap.add_argument("--eval-every", type=float, default=1.0, help="training minutes between evaluations")
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
