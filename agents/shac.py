@@ -4,16 +4,22 @@
 One :meth:`SHAC.learn` call is one iteration:
 
 1. roll the E envs h steps with the actor, keeping the autograd graph (the twin is differentiable
-   in the actions; the state is cut at the window's start, ``env.detach()``);
-2. actor loss  L_π = −1/(h E) Σ_env Σ_segments [ Σ_t γ^t r_t + γ^k V'(s_end) ]
+   in the actions; the state is cut at the window's start, ``env.detach()``); the action is
+   a = a_max tanh(u(s) + σε), ε ~ N(0, I) drawn from the agent's generator (reparameterised);
+2. actor loss  L_π = −1/(h E) Σ_env Σ_segments [ Σ_k γ^k r_k + γ^K V'(s_end) ]  (+ λ_u mean u²)
    where a segment ends at the window's end or where the env's episode ends inside the window
    (truncation: bootstrap V' on the episode's final observation; termination: V' = 0; the
-   discount and the accumulator restart with the next episode); one Adam step, gradient norm
-   clipped;
+   discount and the sum restart with the next episode); one Adam step, gradient norm clipped;
 3. critic V(s): ``critic_iterations`` passes over minibatches of the window's (detached)
-   observations, regressed on TD(λ) targets built from the window's rewards and V';
+   observations, regressed (MSE) on TD(λ) targets built from the window's rewards and V';
 4. target critic θ' ← α θ' + (1 − α) θ; the running mean/std of observations (the critic's input
    normaliser) absorbs the window.
+
+Three departures from the paper's algorithm, each a setting (method §9 has the measurements):
+``stagger`` desynchronises the envs' episodes once, at the first window; ``policy_feedback_grad``
+(off by default) would also backpropagate through the actor's input s_t — by default the gradient
+reaches each action through the twin's state and the later rewards, with the later actions held
+fixed; ``bootstrap_grad`` scales the gradient through V'(s_end) (1, SHAC's, by default).
 
 The actor sees raw observations, exactly as under TD3 (the four actors scale their own inputs,
 method §3), so ``ActorPolicy``, evaluation and checkpoints need nothing new; only the critic,
@@ -21,9 +27,11 @@ which is SHAC's own, reads normalised observations.
 
 The env is duck-typed (``agents`` does not import ``envs``): ``num_envs``, ``obs()`` (the
 current (E, D) observation), ``needs_reset`` ((E,) bool: the next step autoresets that env),
-``detach()``, and a Gymnasium ``step`` that returns torch tensors and is differentiable in the
-actions — :class:`envs.kinematic_env.KinematicTrackingVectorEnv`. Its episodes must be running
-(``reset`` once before the first ``learn``); SHAC never resets it.
+``detach()``, ``state_dict()``/``load_state_dict()`` (for ``stagger``), ``cfg.episode_steps``, and
+a Gymnasium ``step`` that returns torch tensors and is differentiable in the actions — that is
+:class:`envs.kinematic_env.KinematicTrackingVectorEnv`. Its episodes must be running (``reset``
+once before the first ``learn``); SHAC never resets it. Everything random in ``learn`` comes from
+the agent's own generator and the env's, so agent + env state dicts resume a run exactly.
 """
 
 from __future__ import annotations
@@ -42,28 +50,33 @@ from agents.td3 import _check_adam, _check_tensors, soft_update
 @dataclass(frozen=True)
 class SHACConfig:
     """Every SHAC setting; the defaults are what worked on the tracking task here (method §9),
-    the paper's value (DiffRL's Ant config) in brackets where it differs."""
+    the paper's value (DiffRL's Ant config) in brackets where it differs or is ours."""
 
+    # the window and its return
     horizon: int = 16  # h, steps per window [32]
     gamma: float = 0.99  # discount γ [0.99]
-    lam: float = 0.95  # TD(λ) of the critic targets [0.95]
-    actor_lr: float = 5e-4  # Adam, start of the linear decay [2e-3]
-    critic_lr: float = 2e-3  # Adam, start of the linear decay [2e-3]
-    lr_final: float = 1e-5  # both rates decay linearly to this over ``lr_decay_windows`` [1e-5]
-    lr_decay_windows: int = 0  # windows (learn calls) of the linear decay; 0 = constant rates
-    betas: tuple = (0.7, 0.95)  # Adam β₁, β₂ of both optimisers [(0.7, 0.95)]
-    grad_clip: float = 1.0  # max ‖∇θ L_π‖ and ‖∇ L_V‖ [1.0]
-    critic_iterations: int = 8  # passes over the window's data per critic fit [16]
-    critic_batches: int = 4  # minibatches per pass (h·E / this samples each) [4]
-    critic_hidden: int = 128  # V(s): 2 hidden layers (Linear → LayerNorm → ELU) [64, 64]
-    target_alpha: float = 0.2  # α of θ' ← α θ' + (1 − α) θ: the share of the old target kept [0.2]
     reward_scale: float = 1.0  # r ← this · r in both losses [1]
-    noise_std: float = 0.0  # σ of reparameterised noise on the pre-tanh output u: a = a_max tanh(u + σε)
-    preact_reg: float = 0.01  # λ_u mean(u²) added to L_π (as TD3's, method §5) [not in the paper]
-    obs_norm: bool = True  # normalise the critic's input by the running mean/std [obs_rms: True]
-    bootstrap_grad: float = 1.0  # scale of ∇ through V'(s_end) into the actions (1 = SHAC, 0 = a constant)
-    stagger: bool = True  # desynchronise the envs' episodes at the first window (see SHAC.stagger)
-    policy_feedback_grad: bool = False  # backpropagate through the actor's input s_t (False: open-loop gradient)
+    # optimisation (Adam for both networks)
+    actor_lr: float = 5e-4  # start of the linear decay [2e-3]
+    critic_lr: float = 2e-3  # start of the linear decay [2e-3]
+    lr_final: float = 1e-5  # both rates decay linearly to this (learn's progress or lr_decay_windows) [1e-5]
+    lr_decay_windows: int = 0  # learn calls of the decay when learn gets no progress; 0 = constant [max_epochs]
+    betas: tuple = (0.7, 0.95)  # Adam β₁, β₂ [(0.7, 0.95)]
+    grad_clip: float = 1.0  # max gradient norm of L_π and of L_V [1.0]
+    # the critic V(s)
+    lam: float = 0.95  # λ of the TD(λ) targets [0.95]
+    critic_iterations: int = 8  # passes over the window's data per fit [16]
+    critic_batches: int = 4  # minibatches per pass, of h·E / this samples each [4]
+    critic_hidden: int = 128  # width of its 2 hidden layers (Linear → LayerNorm → ELU) [64, 64]
+    target_alpha: float = 0.2  # α of θ' ← α θ' + (1 − α) θ, the share of the old target kept [0.2]
+    obs_norm: bool = True  # the critic reads (s − mean) / std, running statistics [obs_rms: True]
+    # exploration and regularisation of the deterministic, tanh-bounded actors (ours)
+    noise_std: float = 0.2  # σ of a = a_max tanh(u + σε) in the window [the paper's actor is Gaussian]
+    preact_reg: float = 0.01  # λ_u of λ_u mean(u²) added to L_π, as TD3's (method §5) [none]
+    # gradient paths and env handling (ours; SHAC's choice in brackets)
+    bootstrap_grad: float = 1.0  # scale of the gradient through V'(s_end) into the actions [1]
+    policy_feedback_grad: bool = False  # also backpropagate through the actor's input s_t [true]
+    stagger: bool = True  # desynchronise the envs' episodes at the first window (SHAC.stagger) [no]
 
     def __post_init__(self):
         check_fields(self, SHAC_RANGES, "shac.")
@@ -103,7 +116,8 @@ SHAC_RANGES = {
     "preact_reg": NON_NEGATIVE,
     "bootstrap_grad": Range(0, 1),
 }
-assert set(SHAC_RANGES) | {"betas", "obs_norm", "stagger", "policy_feedback_grad"} == {f.name for f in fields(SHACConfig)}
+_FLAGS = {"betas", "obs_norm", "stagger", "policy_feedback_grad"}
+assert set(SHAC_RANGES) | _FLAGS == {f.name for f in fields(SHACConfig)}, "every number needs a range"
 
 
 class RunningMeanStd(nn.Module):
@@ -301,7 +315,8 @@ class SHAC:
             return
         d = env.state_dict()
         T = getattr(getattr(env, "cfg", None), "episode_steps", None)
-        if not isinstance(T, int) or not {"t", "p", "goal", "p0", "needs_reset"} <= set(d) or bool(d["needs_reset"].any()):
+        keys = {"t", "p", "goal", "p0", "needs_reset"}
+        if not isinstance(T, int) or not keys <= set(d) or bool(d["needs_reset"].any()):
             return
         E = d["t"].shape[0]
         length = 1 + torch.randint(0, T, (E,), generator=self.gen, device=self.device).cpu()

@@ -1,7 +1,7 @@
 """SHAC (method §9) through the kinematic twin, against wall-clock, evaluated in PyBullet.
 
     .venv/bin/python benchmarks/bench_shac.py [--actors gt mlp] [--robot iiwa] [--task tracking]
-        [--minutes 5] [--num-envs 16] [--eval-every 1] [--eval-episodes 10] [--seed 0]
+        [--minutes 5] [--num-envs 16] [--eval-every 1] [--eval-episodes 10] [--seed 0] [--device cpu]
         [--set shac.horizon=32 ...] [--out runs/bench_shac] [--record]
     .venv/bin/python benchmarks/bench_shac.py --plot runs/bench_shac   # redraw curves from the JSON
 
@@ -77,8 +77,8 @@ def twin_eval(twin: KinematicTrackingVectorEnv, actor, goals: np.ndarray) -> dic
         a = actor(obs)
         obs, r, _, _, info = twin.step(a)
         p_ee.append(twin.p.clone()), p_ref.append(info["p_ref"].clone()), rewards.append(r), actions.append(a)
-    P, R = torch.stack(p_ee, 1).numpy(), torch.stack(p_ref, 1).numpy()
-    rw, ac = torch.stack(rewards, 1).numpy(), torch.stack(actions, 1).numpy()
+    P, R = torch.stack(p_ee, 1).cpu().numpy(), torch.stack(p_ref, 1).cpu().numpy()
+    rw, ac = torch.stack(rewards, 1).cpu().numpy(), torch.stack(actions, 1).cpu().numpy()
     rows = [episode_metrics(P[k], R[k], goals[k], rw[k], ac[k], twin.cfg.success_threshold) for k in range(len(goals))]
     return {m: float(np.mean([r[m] for r in rows])) for m in METRICS}
 
@@ -104,10 +104,10 @@ HEADER = (
 
 def train_one(args, actor_kind: str, cfg: SHACConfig, spec, prior, task, eval_env, goals, out: Path) -> dict:
     torch.manual_seed(args.seed)
-    env = KinematicTrackingVectorEnv(spec, args.num_envs, config=task)
-    twin_eval_env = KinematicTrackingVectorEnv(spec, len(goals), config=task)
+    env = KinematicTrackingVectorEnv(spec, args.num_envs, device=args.device, config=task)
+    twin_eval_env = KinematicTrackingVectorEnv(spec, len(goals), device=args.device, config=task)
     actor = make_actor(actor_kind, prior, NetConfig(), env.a_max, env.layout)
-    agent = SHAC(actor, env.layout.dim, cfg, "cpu", seed=args.seed)
+    agent = SHAC(actor, env.layout.dim, cfg, args.device, seed=args.seed)
     env.reset(seed=TRAIN_SEED + args.seed)
     budget = 60.0 * args.minutes
     rows, train_s, eval_s, next_eval = [], 0.0, 0.0, 0.0
@@ -116,7 +116,7 @@ def train_one(args, actor_kind: str, cfg: SHACConfig, spec, prior, task, eval_en
     def evaluate():
         nonlocal eval_s
         t0 = time.perf_counter()
-        pb = pybullet_eval(eval_env, ActorPolicy(agent.actor), args.eval_episodes)
+        pb = pybullet_eval(eval_env, ActorPolicy(agent.actor, args.device), args.eval_episodes)
         agent.actor.train()
         tw = twin_eval(twin_eval_env, agent.actor, goals)
         eval_s += time.perf_counter() - t0
@@ -207,9 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eval-every", type=float, default=1.0, help="training minutes between evaluations")
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument(
-        "--no-decay", dest="decay", action="store_false", help="no lr decay over the budget (shac.lr_decay_windows rules)"
-    )
+    ap.add_argument("--device", default="cpu", help="training device (PyBullet evaluation runs on the CPU)")
+    ap.add_argument("--no-decay", dest="decay", action="store_false", help="no lr decay over the budget")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="SHACConfig overrides")
     ap.add_argument("--progress-every", type=float, default=15.0, help="seconds between progress lines")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_shac")

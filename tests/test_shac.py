@@ -170,3 +170,35 @@ def test_config_is_checked():
     with pytest.raises(ValueError):
         SHACConfig(betas=(0.9, 1.5))
     assert SHACConfig.from_dict(SHACConfig().to_dict()) == SHACConfig()
+
+
+class _PlainActor(torch.nn.Module):
+    """An actor without ``preact``: SHAC adds its noise after the output and clips."""
+
+    def __init__(self, dim: int, n: int, a_max: float):
+        super().__init__()
+        self.lin, self.a_max = torch.nn.Linear(dim, n), a_max
+
+    def forward(self, s):
+        return self.a_max * torch.tanh(self.lin(s))
+
+
+@pytest.mark.parametrize(
+    "overrides", [dict(policy_feedback_grad=True, bootstrap_grad=0.5, noise_std=0.0), dict(bootstrap_grad=0.0)]
+)
+def test_the_other_gradient_paths_and_a_plain_actor(overrides):
+    env, agent = setup(cfg=replace(TINY, **overrides))
+    assert math.isfinite(agent.learn(env)["grad_norm"])
+    plain = SHAC(_PlainActor(env.layout.dim, 7, env.a_max), env.layout.dim, replace(TINY, **overrides))
+    w = plain.actor.lin.weight.detach().clone()
+    assert math.isfinite(plain.learn(env)["actor_loss"]) and not torch.equal(w, plain.actor.lin.weight)
+
+
+def test_agents_layer_imports_no_envs_or_tools():
+    import ast
+    from pathlib import Path
+
+    tree = ast.parse((Path(__file__).resolve().parents[1] / "agents" / "shac.py").read_text())
+    names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    names += [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module]
+    assert not [m for m in names if m.split(".")[0] in ("envs", "tools", "benchmarks")]
