@@ -45,6 +45,7 @@ from torch import nn
 
 from agents.config import COUNT, NON_NEGATIVE, POSITIVE, Range, build_dataclass, check_fields
 from agents.td3 import _check_adam, _check_tensors, soft_update
+from structprior.errors import StructPriorError
 
 
 @dataclass(frozen=True)
@@ -82,9 +83,9 @@ class SHACConfig:
         check_fields(self, SHAC_RANGES, "shac.")
         b = self.betas
         if not (isinstance(b, tuple | list) and len(b) == 2 and all(isinstance(x, int | float) for x in b)):
-            raise ValueError(f"shac.betas must be two numbers in [0, 1), got {b!r}")
+            raise StructPriorError(f"shac.betas must be two numbers in [0, 1), got {b!r}")
         if not all(0 <= x < 1 for x in b):
-            raise ValueError(f"shac.betas must be two numbers in [0, 1), got {b!r}")
+            raise StructPriorError(f"shac.betas must be two numbers in [0, 1), got {b!r}")
         object.__setattr__(self, "betas", (float(b[0]), float(b[1])))
 
     def to_dict(self) -> dict:

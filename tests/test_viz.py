@@ -109,6 +109,7 @@ def test_training_recording(tmp_path):
     assert_every_3d_entity_has_a_robot_frame(ents, robots.get("iiwa"))
     bp = read_blueprint(rrd)
     assert bp["timeline"] == "step"
+    assert "Tabs" not in bp["containers"] and "Grid" in bp["containers"]  # every view in sight, no click needed
     views = {v["origin"]: v["kind"] for v in bp["views"]}
     for origin in ("train/return", "train/critic_loss", "train/actor_loss", "eval/success", "eval/rmse",
                    "eval/max_deviation", "bias/layer0/alpha", "bias/layer1/alpha"):
@@ -132,7 +133,7 @@ def test_inspect_dls_every_robot(robot, tmp_path, capsys):
     assert sequence_range(ents["/transforms"], "control_step") == (0, 2 * (T + 1) - 1)
     assert_every_3d_entity_has_a_robot_frame(ents, robots.get(robot))
     bp = read_blueprint(out)
-    assert bp["timeline"] == "control_step"
+    assert bp["timeline"] == "control_step" and "Tabs" not in bp["containers"]
     assert any(v["kind"] == "3D" for v in bp["views"])
 
 

@@ -12,6 +12,13 @@ settings. Presets:
   loss can trap GT in one saturated action for every state; method §5); network sizes stay the
   paper's; prior from the URDF (prior preset ``urdf``).
 
+Two training algorithms (``algo``): ``td3`` (method §5; PyBullet or the twin) and ``shac``
+(method §9; through the twin's gradients, so ``sim`` must be ``kinematic``). The run's length is
+``td3.total_steps`` environment transitions for either (a SHAC run ends at the first window
+boundary at or past it, h·E transitions per window); SHAC reads its own settings from ``shac.*``
+and ignores the other ``td3.*`` fields. ``init_from`` records the run whose actor a run started
+from (``train --init-from``): ``{"run", "step", "sha256"}`` of that checkpoint.
+
 ``prior = "auto"`` resolves, when a run is created, to ``paper`` for the paper preset on the iiwa
 (the only arm the paper's constants describe) and to ``urdf`` otherwise; config.json records the
 resolved value.
@@ -24,11 +31,13 @@ from dataclasses import asdict, dataclass, field, fields, replace
 
 from agents.actors import ACTORS
 from agents.config import COUNT, NetConfig, Range, TD3Config, build_dataclass, check_fields
+from agents.shac import SHACConfig
 from envs.task import TaskConfig, make_task
 from structprior.errors import StructPriorError
 from structprior.prior import PRESETS as PRIOR_PRESETS
 
 SIMS = ("pybullet", "kinematic")
+ALGOS = ("td3", "shac")
 PRESET_NAMES = ("paper", "quick")
 DEVICE = re.compile(r"cpu|cuda(:\d+)?")
 RUN_RANGES = {
@@ -40,6 +49,7 @@ RUN_RANGES = {
 }
 CHOICES = {
     "actor": tuple(ACTORS),
+    "algo": ALGOS,
     "preset": PRESET_NAMES,
     "sim": SIMS,
     "prior": ("auto", *PRIOR_PRESETS),
@@ -50,6 +60,7 @@ CHOICES = {
 class RunConfig:
     robot: str = "iiwa"  # registered name or URDF path
     actor: str = "gt"  # mlp | gnn | transformer | gt
+    algo: str = "td3"  # td3 | shac (see the module docstring)
     preset: str = "paper"
     seed: int = 0
     device: str = "cpu"
@@ -63,6 +74,8 @@ class RunConfig:
     net: NetConfig = field(default_factory=NetConfig)
     td3: TD3Config = field(default_factory=TD3Config)
     task: TaskConfig = field(default_factory=TaskConfig)
+    shac: SHACConfig = field(default_factory=SHACConfig)
+    init_from: dict | None = None  # {"run", "step", "sha256"} of the checkpoint whose actor this run started from
     robot_spec: dict | None = None  # the resolved RobotSpec (RobotSpec.to_dict), filled when a run is made
 
     def __post_init__(self):
@@ -75,14 +88,20 @@ class RunConfig:
             raise StructPriorError("robot is empty; give a registered robot name or a URDF path")
         if not DEVICE.fullmatch(self.device):
             raise StructPriorError(f"unknown device '{self.device}'; use cpu, cuda or cuda:N")
-        for name, cls in (("net", NetConfig), ("td3", TD3Config), ("task", TaskConfig)):
+        for name, cls in (("net", NetConfig), ("td3", TD3Config), ("task", TaskConfig), ("shac", SHACConfig)):
             if not isinstance(getattr(self, name), cls):
                 raise StructPriorError(f"{name} must be a {cls.__name__}, got {type(getattr(self, name)).__name__}")
+        if self.algo == "shac" and self.sim != "kinematic":
+            raise StructPriorError("algo shac learns through the twin's gradients: use sim kinematic (--sim kinematic)")
+        if self.init_from is not None and not (
+            isinstance(self.init_from, dict) and set(self.init_from) == {"run", "step", "sha256"}
+        ):
+            raise StructPriorError('init_from must be null or {"run", "step", "sha256"} (written by --init-from)')
         if self.robot_spec is not None and not isinstance(self.robot_spec, dict):
             raise StructPriorError(f"robot_spec must be a JSON object, got {type(self.robot_spec).__name__}")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        return asdict(self) | {"shac": self.shac.to_dict()}
 
     @classmethod
     def from_dict(cls, d: dict) -> RunConfig:
@@ -97,6 +116,13 @@ class RunConfig:
             "td3": build_dataclass(TD3Config, d.pop("td3")),
             "task": TaskConfig.from_dict(d.pop("task")),  # TaskConfig checks its own fields
         }
+        if "shac" in d:  # runs made before SHAC have no section: the defaults, unused by TD3
+            if not isinstance(d["shac"], dict):
+                raise StructPriorError("the shac section is not a JSON object")
+            try:
+                sub["shac"] = SHACConfig.from_dict(d.pop("shac"))
+            except (TypeError, ValueError) as exc:
+                raise StructPriorError(str(exc)) from None
         return build_dataclass(cls, d | sub)
 
 
@@ -122,7 +148,7 @@ PRESETS = {
     ),
 }
 
-_SECTIONS = {"td3": TD3Config, "net": NetConfig, "task": TaskConfig}
+_SECTIONS = {"td3": TD3Config, "net": NetConfig, "task": TaskConfig, "shac": SHACConfig}
 
 
 def split_overrides(overrides: dict) -> tuple[dict, dict[str, dict], dict]:
@@ -167,6 +193,7 @@ def preset(name: str, task_variant: str | None = None, **overrides) -> RunConfig
             td3=replace(cfg.td3, **sections["td3"]),
             net=replace(cfg.net, **sections["net"]),
             task=replace(base_task, **sections["task"]),
+            shac=replace(cfg.shac, **sections["shac"]),
             **run,
         )
     except TypeError as exc:

@@ -1,4 +1,10 @@
-"""`train`: TD3 on the tracking task with any actor and robot — the command line of ``tools.trainer``.
+"""`train`: TD3 or SHAC on the tracking task with any actor and robot — the command line of ``tools.trainer``.
+
+``--algo shac`` learns through the kinematic twin's gradients (method §9; implies ``--sim kinematic``,
+16 envs, 200k steps, evaluation and checkpoint every 20k unless given). ``--init-from RUN`` starts
+the actor from another run's checkpoint (same actor, robot, prior, networks and observation
+layout) — e.g. a SHAC run fine-tuned by TD3 in PyBullet. ``--minutes M`` ends this session after M
+minutes of training (evaluations not counted) with a checkpoint; ``--resume`` continues it.
 
 Run directory: config.json (the full resolved config: robot spec, task, networks, TD3, schedule),
 prior.json, reference.json (the DLS controller on the same held-out targets), metrics.jsonl (one
@@ -44,15 +50,19 @@ from tools.checkpoint import (
     run_lock,
 )
 from tools.common import run_cli
-from tools.config import PRESETS, SIMS, RunConfig, preset, split_overrides
-from tools.trainer import Trainer, build_trainer, read_reference, resolve_config, truncate_jsonl
+from tools.config import ALGOS, PRESETS, SIMS, RunConfig, preset, split_overrides
+from envs.task import observation_layout
+from tools.trainer import Trainer, build_trainer, load_actor, read_reference, resolve_config, truncate_jsonl
 
 # what `train` writes into a run directory (one holding only these may be reused: claim_new_run)
 RUN_FILES = ("config.json", "prior.json", "reference.json", "metrics.jsonl", "episodes.jsonl", "evaluation.json")
 LOGS = ("metrics.jsonl", "episodes.jsonl")
 # options that make a run's config; --resume takes its config from config.json instead
 CONFIG_FLAGS = ("preset", "task", "seed", "out", "sim", "num_envs", "updates_per_step", "warmup", "batch_size",
-                "eval_every", "eval_episodes", "checkpoint_every", "set", "compile")  # fmt: skip
+                "eval_every", "eval_episodes", "checkpoint_every", "set", "compile", "algo", "init_from")  # fmt: skip
+TD3_FLAGS = ("updates_per_step", "warmup", "batch_size")  # settings SHAC does not have (it has shac.*)
+# what --algo shac changes when not given (a window is h·E = 256 transitions; GT runs ~700 per second on one core)
+SHAC_DEFAULTS = {"sim": "kinematic", "num_envs": 16, "steps": 200_000, "eval_every": 20_000, "checkpoint_every": 20_000}
 
 
 def pick_device(name: str) -> str:
@@ -112,8 +122,17 @@ def parse_sets(items: list[str]) -> dict:
 # --- a new run: config first, then the directory ------------------------------------------------------
 def new_config(args) -> RunConfig:
     """The run's whole config from the flags and --set, checked, before any file is touched."""
+    source = init_source(args) if args.init_from is not None else None
     args.robot, args.actor = args.robot or "iiwa", args.actor or "gt"
+    if args.algo == "shac":
+        td3_only = [f"--{f.replace('_', '-')}" for f in TD3_FLAGS if getattr(args, f) is not None]
+        if td3_only:
+            raise StructPriorError(f"{td3_only[0]} is a TD3 setting; SHAC's are shac.* (--set shac.horizon=32 ...)")
+        for flag, value in SHAC_DEFAULTS.items():
+            if getattr(args, flag) is None:
+                setattr(args, flag, value)
     over = {"robot": args.robot, "actor": args.actor, "device": pick_device(args.device or "auto")}
+    over["algo"] = args.algo or "td3"
     over |= {"sim": args.sim or "pybullet", "num_envs": args.num_envs or 1, "compile": args.compile}
     flags = {
         "seed": "seed",
@@ -131,11 +150,52 @@ def new_config(args) -> RunConfig:
     cfg = preset(args.preset or "quick", args.task, **{k: v for k, v in over.items() if not k.startswith("robot.")})
     check_device(cfg.device)
     try:
-        return resolve_config(cfg, robot_over)
+        cfg = resolve_config(cfg, robot_over)
     except (TypeError, ValueError) as exc:
         if isinstance(exc, StructPriorError):
             raise
         raise StructPriorError(f"robot '{cfg.robot}' cannot become a task: {exc}") from None
+    if source is not None:
+        cfg = replace(cfg, init_from=check_init_source(args.init_from, *source, cfg))
+    return cfg
+
+
+# --- --init-from: another run's actor as the start ----------------------------------------------------
+def init_source(args) -> tuple[RunConfig, dict]:
+    """(config, checkpoint) of the run ``--init-from`` names, both checked; its actor and robot
+    become this run's unless --actor/--robot are given."""
+    src = Path(args.init_from)
+    if not os.path.lexists(src / "config.json") or not os.path.lexists(src / CHECKPOINT_NAME):
+        raise StructPriorError(f"--init-from {src} is not a trained run (it needs config.json and {CHECKPOINT_NAME})")
+    src_cfg = read_run_config(src)
+    ck = load_checkpoint(src, robot=src_cfg.robot, actor=src_cfg.actor)
+    if not isinstance(ck.get("agent"), dict) or not isinstance(ck["agent"].get("actor"), dict):
+        raise StructPriorError(f"{src / CHECKPOINT_NAME} holds no actor")
+    args.robot = args.robot or src_cfg.robot
+    args.actor = args.actor or src_cfg.actor
+    return src_cfg, ck
+
+
+def check_init_source(src: str, src_cfg: RunConfig, ck: dict, cfg: RunConfig) -> dict:
+    """Refuse a source whose actor could not be this run's (one line naming the difference);
+    return the ``init_from`` record of config.json."""
+    n = len(cfg.robot_spec["home"])
+    same = {
+        "actor": (src_cfg.actor, cfg.actor),
+        "robot": (src_cfg.robot_spec, cfg.robot_spec),
+        "prior": (src_cfg.prior, cfg.prior),
+        "networks (net.*)": (src_cfg.net, cfg.net),
+        "observation layout (task variant)": (
+            observation_layout(src_cfg.task, n).to_dict(),
+            observation_layout(cfg.task, n).to_dict(),
+        ),
+    }
+    for what, (a, b) in same.items():
+        if a != b:
+            shown = f" ('{a}', not '{b}')" if isinstance(a, str) else ""
+            raise StructPriorError(f"--init-from {src}: its {what} differs from this run's{shown}; "
+                                   "an actor starts only a run of the same actor, robot, prior, networks and task layout")  # fmt: skip
+    return {"run": str(src), "step": ck["step"], "sha256": ck["digest"]["sha256"]}
 
 
 def default_out(cfg: RunConfig) -> Path:
@@ -277,10 +337,12 @@ def open_run(args) -> tuple[RunConfig | None, Path]:
     return None, run_dir
 
 
-def start(args, cfg: RunConfig, run_dir: Path, ck: dict | None) -> Trainer:
+def start(args, cfg: RunConfig, run_dir: Path, ck: dict | None, init: dict | None = None) -> Trainer:
     """Build the trainer and restore ``ck`` — every check passed — then write the run's files."""
     trainer = build_trainer(cfg, run_dir)
     try:
+        if ck is None and init is not None:
+            load_actor(trainer.agent, init["agent"]["actor"], cfg.init_from["run"])
         if ck is not None:
             try:
                 trainer.restore(ck)
@@ -324,16 +386,24 @@ def _main(argv: list[str] | None = None) -> int:
         v = getattr(args, name)
         if v is not None and v <= 0 and not (name == "warmup" and v == 0):
             raise StructPriorError(f"--{name.replace('_', '-')} must be positive, got {v}")
+    if args.minutes is not None and not 0 < args.minutes < 1e6:
+        raise StructPriorError(f"--minutes must be a positive number of minutes, got {args.minutes}")
     set_threads(args.threads)
     cfg, run_dir = open_run(args)
     with run_lock(run_dir):  # one writer per run directory; the kernel releases it if we die
+        init = None
         if args.resume:
             cfg, ck = resumed_run(args, run_dir)
         else:
             claim_new_run(run_dir)
             ck = None
+            if cfg.init_from is not None:  # read again under the lock: the source may be a run being written
+                init = load_checkpoint(args.init_from, robot=cfg.robot, actor=cfg.actor)
+                if init["digest"]["sha256"] != cfg.init_from["sha256"]:
+                    raise StructPriorError(f"--init-from {args.init_from} changed while this run started; run again")
         remove_leftovers(run_dir)
-        trainer = start(args, cfg, run_dir, ck)
+        trainer = start(args, cfg, run_dir, ck, init)
+        trainer.time_limit_s = None if args.minutes is None else 60.0 * args.minutes
         return train(trainer, cfg, run_dir)
 
 
@@ -347,13 +417,16 @@ def train(trainer: Trainer, cfg: RunConfig, run_dir: Path) -> int:
         for sig, h in old_handlers.items():
             signal.signal(sig, h)
     wall = time.perf_counter() - t0
-    if trainer.stop_requested and trainer.step < cfg.td3.total_steps:
+    timed_out = trainer.out_of_time()
+    if trainer.stop_requested and trainer.step < cfg.td3.total_steps and not timed_out:
         print(f"stopped at step {trainer.step}; continue with: train --resume {run_dir}", file=sys.stderr)
         return 130
+    if timed_out and trainer.step < cfg.td3.total_steps:
+        print(f"--minutes reached at step {trainer.step} (checkpoint saved); continue with: train --resume {run_dir}")
     ref = read_reference(run_dir) or {}
     ev, nan = trainer.last_eval, {"mean": float("nan")}
     print(
-        f"done: {run_dir}  steps {trainer.step}  wall {wall:.0f} s  success {ev.get('success', float('nan')):.2f}  "
+        f"{'so far' if timed_out and trainer.step < cfg.td3.total_steps else 'done'}: {run_dir}  steps {trainer.step}  wall {wall:.0f} s  success {ev.get('success', float('nan')):.2f}  "
         f"RMSE {ev.get('rmse', float('nan')):.4f} m  (DLS: success {ref.get('success', nan)['mean']:.2f}, "
         f"RMSE {ref.get('rmse', nan)['mean']:.4f} m)"
     )
@@ -373,6 +446,10 @@ def parser() -> argparse.ArgumentParser:
         "--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint (with --steps: a new total)"
     )
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="default auto")
+    p.add_argument("--algo", choices=list(ALGOS), default=None,
+                   help="td3 (default) or shac: analytic gradients through the kinematic twin (method §9)")  # fmt: skip
+    p.add_argument("--init-from", metavar="RUN", help="start the actor from RUN's checkpoint (same actor and robot)")
+    p.add_argument("--minutes", type=float, help="end this session after M training minutes, with a checkpoint")
     p.add_argument("--sim", choices=list(SIMS), default=None, help="training simulator (default pybullet)")
     p.add_argument("--num-envs", type=int, help="envs stepped together (twin copies or PyBullet envs; default 1)")
     p.add_argument(

@@ -24,6 +24,14 @@ read back is untrusted: :meth:`Trainer.restore` compares every entry with what t
 itself and refuses one that does not fit before it loads any of it.
 
 Callbacks: a :class:`TrainLogger` sees scalars and evaluations (the Rerun recorder is one).
+
+:class:`SHACTrainer` is the same run for ``algo = "shac"`` (method §9): one ``agent.learn(env)``
+window of h·E transitions per iteration instead of collect-and-update, no replay buffer, the same
+evaluation, logs, checkpoints (any window boundary) and exact resume.
+
+Time: ``wall_s`` in metrics.jsonl is the run's wall-clock so far (all sessions), ``train_s`` the
+same without evaluations and the DLS reference; ``time_limit_s`` (``train --minutes``) stops a
+session, with a checkpoint, once ``train_s`` of this session passes it.
 """
 
 from __future__ import annotations
@@ -42,6 +50,7 @@ from tqdm import tqdm
 
 import robots
 from agents import TD3, ReplayBuffer, TwinCritic, make_actor
+from agents.shac import SHAC
 from agents.policy import ActorPolicy
 from envs.dls import DLSController
 from envs.evaluation import run_episodes, summarize
@@ -167,6 +176,10 @@ class Trainer:
         self.saved_step: int | None = None  # step of the newest checkpoint on disk
         self.t_start = time.perf_counter()
         self.wall_before = 0.0  # wall seconds of earlier sessions of this run (resume)
+        self.eval_s = 0.0  # of all sessions: evaluations and the reference controller
+        self.eval_s_session = 0.0
+        self.time_limit_s: float | None = None  # training seconds of this session (train --minutes)
+        self.obs_dim = int(buffer.s.shape[1] if buffer is not None else env.single_observation_space.shape[0])
         self.bar = None
 
     # --- env boundary: numpy or torch in, torch out ------------------------------------------------
@@ -232,11 +245,13 @@ class Trainer:
 
     # --- evaluation ---------------------------------------------------------------------------------
     def evaluate(self) -> dict:
+        t0 = time.perf_counter()
         policy = ActorPolicy(self.agent.actor, self.device)
         episodes = self.evaluate_fn(policy)
         self.agent.actor.train()
         row = summary_row(self.step, summarize(r.metrics() for r in episodes))
-        row["wall_s"] = self.wall_s()
+        self._count_eval(time.perf_counter() - t0)
+        row["wall_s"], row["train_s"] = self.wall_s(), self.train_s()
         append_jsonl(self.run_dir / "metrics.jsonl", row)
         self.last_eval = {"success": row["success"], "rmse": row["rmse"]}
         if self.logger:  # the first held-out episode doubles as the recorded rollout
@@ -251,11 +266,25 @@ class Trainer:
         path = self.run_dir / "reference.json"
         if self.reference_fn is None or read_reference(self.run_dir) is not None:
             return
+        t0 = time.perf_counter()
         atomic_write_text(path, json.dumps(self.reference_fn(), indent=1))
+        self._count_eval(time.perf_counter() - t0)
 
     # --- persistence --------------------------------------------------------------------------------
     def wall_s(self) -> float:
         return self.wall_before + time.perf_counter() - self.t_start
+
+    def train_s(self) -> float:
+        """Wall seconds of the run so far without evaluations (what a training budget counts)."""
+        return self.wall_s() - self.eval_s
+
+    def _count_eval(self, seconds: float) -> None:
+        self.eval_s += seconds
+        self.eval_s_session += seconds
+
+    def out_of_time(self) -> bool:
+        session = time.perf_counter() - self.t_start - self.eval_s_session
+        return self.time_limit_s is not None and session >= self.time_limit_s
 
     def payload(self) -> dict:
         mid_episode = self.obs is not None
@@ -264,7 +293,7 @@ class Trainer:
             "step": self.step,
             "episode": self.episode,
             "agent": self.agent.state_dict(),
-            "buffer": self.buffer.state_dict(),
+            "buffer": None if self.buffer is None else self.buffer.state_dict(),
             "torch_gen": self.gen.get_state(),
             "torch_rng": torch.get_rng_state(),
             "env": self.env.state_dict(),
@@ -277,6 +306,7 @@ class Trainer:
             },
             "last_eval": self.last_eval,
             "wall_s": self.wall_s(),
+            "eval_s": self.eval_s,
         }
 
     def save(self) -> None:
@@ -307,9 +337,14 @@ class Trainer:
         for k in ("torch_gen", "torch_rng", "env"):
             check_like(ck[k], fresh[k], k)
         self._check_loop(ck["loop"], fresh["loop"])
-        self._check_buffer(ck["buffer"], ck["step"])
-        if not isinstance(ck.get("last_eval", {}), dict) or type(ck.get("wall_s", 0.0)) not in (int, float):
-            raise StructPriorError("its last_eval or wall_s is not what train saves")
+        if self.buffer is None:
+            if ck["buffer"] is not None:
+                raise StructPriorError(f"it holds a replay buffer: it is not a {self.cfg.algo} run's")
+        else:
+            self._check_buffer(ck["buffer"], ck["step"])
+        times = (ck.get("wall_s", 0.0), ck.get("eval_s", 0.0))
+        if not isinstance(ck.get("last_eval", {}), dict) or not all(type(t) in (int, float) for t in times):
+            raise StructPriorError("its last_eval, wall_s or eval_s is not what train saves")
 
     def _check_loop(self, loop, fresh: dict) -> None:
         if not isinstance(loop, dict) or set(loop) != set(fresh) or type(loop["mid_episode"]) is not bool:
@@ -318,7 +353,7 @@ class Trainer:
             check_like(loop[k], fresh[k], f"loop.{k}")
         if loop["mid_episode"] and not self.env.checkpoint_anytime:
             raise StructPriorError("it was saved mid-episode, which this simulator cannot continue from")
-        obs = torch.empty(self.E, self.buffer.s.shape[1]) if loop["mid_episode"] else None
+        obs = torch.empty(self.E, self.obs_dim) if loop["mid_episode"] else None
         check_like(loop["obs"], obs, "loop.obs")
         if not isinstance(loop["last_losses"], dict):
             raise StructPriorError("its loop.last_losses is not a mapping")
@@ -347,7 +382,8 @@ class Trainer:
         self.saved_step = self.step
 
     def _restore_rest(self, ck: dict) -> None:
-        self.buffer.load_state_dict(ck["buffer"])
+        if self.buffer is not None:
+            self.buffer.load_state_dict(ck["buffer"])
         self.gen.set_state(ck["torch_gen"])
         torch.set_rng_state(ck["torch_rng"])
         self.step, self.episode = int(ck["step"]), int(ck["episode"])
@@ -359,10 +395,13 @@ class Trainer:
         self.last_losses = dict(loop["last_losses"])
         self.last_eval = dict(ck.get("last_eval", {}))
         self.wall_before = float(ck.get("wall_s", 0.0))
+        self.eval_s = float(ck.get("eval_s", 0.0))
         self.t_start = time.perf_counter()
 
     # --- the loop -----------------------------------------------------------------------------------
     def checkpoint_due(self, next_ckpt: int) -> bool:
+        if self.out_of_time():
+            self.stop_requested = True
         return self.step >= next_ckpt or self.step >= self.cfg.td3.total_steps or self.stop_requested
 
     def train(self) -> None:
@@ -395,7 +434,7 @@ class Trainer:
                 if at_boundary or (self.step >= total and not self.env.checkpoint_anytime):
                     self.obs = None  # the end cuts PyBullet episodes short: a longer run starts new ones
                 if (self.obs is None or self.env.checkpoint_anytime) and self.checkpoint_due(next_ckpt):
-                    if self.step >= total and not self.evaluated_at(self.step):
+                    if (self.step >= total or self.out_of_time()) and not self.evaluated_at(self.step):
                         self.evaluate()
                     self.save()
                     next_ckpt = (self.step // cfg.checkpoint_every + 1) * cfg.checkpoint_every
@@ -419,6 +458,65 @@ class Trainer:
             self.eval_env.close()
         if self.logger:
             self.logger.close()
+
+
+class SHACTrainer(Trainer):
+    """The run of ``algo = "shac"``: the schedule of :class:`Trainer` with one SHAC window (h·E
+    transitions, one actor step, the critic fit; ``agents.shac``) per iteration. The twin holds the
+    episodes' whole state, so ``obs``/``autoreset`` stay unused and every window boundary can be
+    checkpointed; the agent's state dict holds its generator and running returns."""
+
+    def __init__(self, cfg: RunConfig, run_dir: Path, env, agent: SHAC, evaluate_fn, reference_fn=None,
+                 logger=None, extra_payload=None, spec=None, prior=None, eval_env=None):  # fmt: skip
+        super().__init__(cfg, run_dir, env, agent, None, evaluate_fn, reference_fn, logger, extra_payload,
+                         spec, prior, eval_env)  # fmt: skip
+
+    def window(self) -> None:
+        """One SHAC iteration; its finished episodes go to episodes.jsonl as TD3's do."""
+        progress = min(self.step / self.cfg.td3.total_steps, 1.0)  # the learning-rate decay's clock
+        stats = self.agent.learn(self.env, progress=progress)
+        self.step += stats["env_steps"]
+        self.last_losses = {k: stats[k] for k in SHAC_LOSSES if k in stats}
+        if stats["episodes"]:
+            self.episode += stats["episodes"]
+            row = {"step": self.step, "episode": self.episode, "return": stats["return"]}
+            row |= {"episodes": stats["episodes"]} | self.last_losses
+            append_jsonl(self.run_dir / "episodes.jsonl", row)
+            if self.logger:
+                self.logger.scalars(self.step, row)
+
+    def train(self) -> None:
+        cfg, total = self.cfg, self.cfg.td3.total_steps
+        self.write_reference()
+        if self.logger:
+            self.logger.start(self)
+        if self.step == 0 and self.agent.windows == 0:  # the one reset: SHAC continues the episodes itself
+            self.env.reset(seed=train_seed(cfg.seed))
+        if self.step >= total:
+            return
+        next_ckpt = (self.step // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+        desc = f"shac {cfg.actor}/{Path(cfg.robot).stem}"
+        self.bar = tqdm(total=total, initial=self.step, desc=desc, unit="step", disable=None)
+        self.bar_start = self.step
+        with self.bar:
+            while True:
+                before = self.step
+                self.window()
+                if self.step // cfg.eval_every > before // cfg.eval_every and self.step < total:
+                    self.evaluate()
+                    self.bar.set_postfix(self.last_eval, refresh=False)
+                self.bar.update(min(self.step, total) - min(before, total))
+                self.progress_line(before)
+                if self.checkpoint_due(next_ckpt):
+                    if (self.step >= total or self.out_of_time()) and not self.evaluated_at(self.step):
+                        self.evaluate()
+                    self.save()
+                    next_ckpt = (self.step // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+                    if self.step >= total or self.stop_requested:
+                        return
+
+
+SHAC_LOSSES = ("actor_loss", "critic_loss", "grad_norm", "value", "preact_abs")
 
 
 # --- wiring: the real env, agent and evaluation of a RunConfig ----------------------------------------
@@ -461,6 +559,16 @@ def memory_bytes(device: str) -> int | None:
         return None
 
 
+def load_actor(agent: TD3 | SHAC, state: dict, source: str) -> None:
+    """Start ``agent``'s actor (and TD3's target actor) from ``state`` (``--init-from``)."""
+    nets = [agent.actor] + ([agent.actor_target] if hasattr(agent, "actor_target") else [])
+    try:
+        for net in nets:
+            net.load_state_dict(state)
+    except (RuntimeError, TypeError, KeyError) as exc:
+        raise StructPriorError(f"--init-from {source}: its actor does not fit this run's ({first_line(exc)})") from None
+
+
 def check_buffer_fits(cfg: RunConfig, state_dim: int, action_dim: int) -> None:
     """Refuse a replay buffer larger than the device's memory (it is allocated whole, up front)."""
     need = cfg.td3.buffer_size * (2 * state_dim + action_dim + 2) * 4
@@ -472,9 +580,12 @@ def check_buffer_fits(cfg: RunConfig, state_dim: int, action_dim: int) -> None:
         )
 
 
-def build_agent(cfg: RunConfig, prior: StructuralPrior, layout: ObsLayout, a_max: float) -> TD3:
+def build_agent(cfg: RunConfig, prior: StructuralPrior, layout: ObsLayout, a_max: float) -> TD3 | SHAC:
+    """The run's learner: TD3 (actor + twin critics) or SHAC (actor + its value critic)."""
     torch.manual_seed(cfg.seed)
     actor = make_actor(cfg.actor, prior, cfg.net, a_max, layout)
+    if cfg.algo == "shac":
+        return SHAC(actor, layout.dim, cfg.shac, cfg.device, seed=cfg.seed)
     critic = TwinCritic(layout.dim, prior.n, cfg.net.critic_hidden)
     return TD3(actor, critic, a_max, cfg.td3, cfg.device)
 
@@ -486,11 +597,13 @@ def build_trainer(cfg: RunConfig, run_dir: Path, logger: TrainLogger | None = No
     spec = robots.RobotSpec.from_dict(cfg.robot_spec)
     _, prior = spec_chain_and_prior(spec, cfg.prior)
     layout = observation_layout(cfg.task, prior.n)
-    check_buffer_fits(cfg, layout.dim, prior.n)
+    shac = cfg.algo == "shac"
+    if not shac:
+        check_buffer_fits(cfg, layout.dim, prior.n)
     env = make_vector_env(cfg.sim, spec, cfg.num_envs, cfg.task, cfg.device, cfg.compile)
     try:
         agent = build_agent(cfg, prior, layout, env.a_max)
-        buffer = ReplayBuffer(layout.dim, prior.n, cfg.td3.buffer_size, cfg.device)
+        buffer = None if shac else ReplayBuffer(layout.dim, prior.n, cfg.td3.buffer_size, cfg.device)
     except RuntimeError as exc:  # torch's allocation failure: CPU "can't allocate", CUDA "out of memory"
         env.close()
         if "alloc" not in str(exc) and "out of memory" not in str(exc):
@@ -499,7 +612,7 @@ def build_trainer(cfg: RunConfig, run_dir: Path, logger: TrainLogger | None = No
             f"not enough memory for this run's networks and replay buffer ({first_line(exc)}); "
             "lower the net.* sizes or td3.buffer_size"
         ) from None
-    if cfg.compile:
+    if cfg.compile and not shac:
         agent.compile()
     eval_env = TrackingEnv(spec, cfg.task)  # evaluation always runs in PyBullet
 
@@ -512,4 +625,6 @@ def build_trainer(cfg: RunConfig, run_dir: Path, logger: TrainLogger | None = No
         return {"policy": "dls", "episodes": cfg.eval_episodes, **summary}
 
     extra = {"prior": prior.to_dict(), "layout": layout.to_dict(), "a_max": env.a_max}
+    if shac:
+        return SHACTrainer(cfg, run_dir, env, agent, evaluate_fn, reference_fn, logger, extra, spec, prior, eval_env)
     return Trainer(cfg, run_dir, env, agent, buffer, evaluate_fn, reference_fn, logger, extra, spec, prior, eval_env)

@@ -310,7 +310,7 @@ def training_blueprint(reach: float, layers: int, heads: int) -> rrb.Blueprint:
     plots += [whole_run_plot(f"bias/layer{l}/alpha", f"α_h layer {l}") for l in range(layers)]
     right = [rrb.Grid(*plots, name="training")]
     if layers:
-        right.append(rrb.Tabs(bias_grid(layers, heads), attention_grid(layers, heads)))
+        right.append(rrb.Horizontal(bias_grid(layers, heads), attention_grid(layers, heads)))  # both in view, no tab
     robot = robot_view("evaluation rollouts", reach, ["+ /**", "- /train/**", "- /eval/**", "- /bias/**",
                                                        "- /attention/**"])
     return rrb.Blueprint(
@@ -449,7 +449,8 @@ def read_recording(path: str | Path) -> dict[str, list]:
 
 
 def read_blueprint(path: str | Path) -> dict:
-    """The default blueprint: ``{"views": [{kind, name, origin, contents[, slice]}], "timeline": str | None}``.
+    """The default blueprint: ``{"views": [{kind, name, origin, contents[, slice]}], "containers": [kind],
+    "timeline": str | None}``; container kinds are Horizontal, Vertical, Grid or Tabs (a tab hides views).
 
     ``slice`` (tensor views): ``{"width": dim, "height": dim}``, the dimensions shown across and down.
     """
@@ -458,9 +459,13 @@ def read_blueprint(path: str | Path) -> dict:
     reader = RrdReader(str(path))
     stores = reader.blueprints()
     views: dict[str, dict] = defaultdict(dict)
+    containers: dict[str, str] = {}
     timeline = None
     for chunk in reader.stream(store=stores[0]) if stores else ():
         ent, rb = chunk.entity_path, chunk.to_record_batch()
+        if ent.startswith("/container/") and "ContainerBlueprint:container_kind" in rb.schema.names:
+            kind = rb.column("ContainerBlueprint:container_kind").to_pylist()[-1][0]
+            containers[ent] = rrb.components.ContainerKind(kind).name
         if ent == "/time_panel" and "TimePanelBlueprint:timeline" in rb.schema.names:
             timeline = rb.column("TimePanelBlueprint:timeline").to_pylist()[-1][0]
         if not ent.startswith("/view/"):
@@ -474,7 +479,7 @@ def read_blueprint(path: str | Path) -> dict:
             vals = [v for v in rb.column(col).to_pylist() if v] if col in rb.schema.names else []
             if vals:
                 view[name] = vals[-1] if name == "contents" else vals[-1][0]
-    return {"views": list(views.values()), "timeline": timeline}
+    return {"views": list(views.values()), "containers": list(containers.values()), "timeline": timeline}
 
 
 _VIEW_FIELDS = {

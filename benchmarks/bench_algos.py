@@ -1,0 +1,161 @@
+"""GT on one wall-clock budget with three learners — TD3 in PyBullet, TD3 in the kinematic twin,
+SHAC through the twin's gradients — then a TD3 fine-tune in PyBullet from the SHAC actor.
+
+    .venv/bin/python benchmarks/bench_algos.py [--minutes 5] [--finetune-minutes 2] [--seed 0]
+        [--actor gt] [--robot iiwa] [--out runs/bench_algos] [--record]
+    .venv/bin/python benchmarks/bench_algos.py --table-only --out runs/bench_algos   # table + figure again
+
+Every run is a `train` process (quick preset, tracking task, one torch thread) run one after the
+other, so that each has a core to itself, stopped by ``train --minutes`` after the same budget of
+*training* time (evaluations and the DLS reference are not counted: ``train_s`` in metrics.jsonl).
+Held-out evaluation is always in PyBullet on the same 10 targets, every ``eval_every`` steps,
+chosen per learner so that each is evaluated about every 30 training seconds:
+
+| learner | train flags | eval every |
+|---|---|---|
+| td3_pybullet | `--sim pybullet` (one env) | 1,000 |
+| td3_twin | `--sim kinematic --num-envs 16` (the best TD3 setting of bench_actors) | 2,000 |
+| shac | `--algo shac` (16 envs, h = 16, 200k steps: its learning rates decay over them) | 20,000 |
+| finetune | `--init-from shac --sim pybullet --warmup 0 --set td3.actor_lr=1e-4` | 1,000 |
+
+Prints, per learner, the first training minute at which held-out success ≥ 0.9 with RMSE ≤ 2 cm,
+the final success / RMSE, and the best RMSE; writes OUT/curves.png (success and RMSE against
+training minutes, DLS dashed) and copies it to docs/algos_wallclock.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from results import recorded
+
+ROOT = Path(__file__).resolve().parents[1]
+MANY = ["--steps", "100000000"]  # TD3 has no schedule over the run: the budget alone ends it
+LEARNERS = {
+    "td3_pybullet": (["--sim", "pybullet", *MANY], 1_000),
+    "td3_twin": (["--sim", "kinematic", "--num-envs", "16", *MANY], 2_000),
+    # SHAC's learning rates decay over the run's steps: its default 200k is ~5 min of GT here
+    "shac": (["--algo", "shac"], 20_000),
+}
+FINETUNE = (["--sim", "pybullet", "--warmup", "0", "--set", "td3.actor_lr=1e-4", *MANY], 1_000)
+GOAL_SUCCESS, GOAL_RMSE = 0.9, 0.02
+
+
+def train(out: Path, args, flags: list[str], eval_every: int, minutes: float) -> None:
+    cmd = [sys.executable, "-m", "tools.train", "--robot", args.robot, "--actor", args.actor, "--preset", "quick"]
+    cmd += ["--task", "tracking", "--seed", str(args.seed), "--device", "cpu", "--threads", "1"]
+    cmd += ["--eval-every", str(eval_every), "--checkpoint-every", "100000000", "--minutes", str(minutes)]
+    cmd += ["--out", str(out), *flags]
+    print(f"\n$ {' '.join(cmd[2:])}", flush=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    with out.with_suffix(".log").open("w") as log:
+        code = subprocess.call(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+    tail = out.with_suffix(".log").read_text().strip().splitlines()[-1:]
+    print(f"  exit {code}: {tail[0] if tail else ''}", flush=True)
+    if code != 0:
+        raise SystemExit(f"{out.name} failed; see {out.with_suffix('.log')}")
+
+
+def metrics(run: Path) -> list[dict]:
+    path = run / "metrics.jsonl"
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
+
+
+def first_goal(rows: list[dict]) -> dict | None:
+    return next((r for r in rows if r["success"] >= GOAL_SUCCESS and r["rmse"] <= GOAL_RMSE), None)
+
+
+def table(out: Path) -> str:
+    lines = [f"{'learner':<14}{'steps':>10}{'train min':>10}{'to goal min':>12}{'success':>9}{'RMSE mm':>9}"
+             f"{'best mm':>9}"]  # fmt: skip
+    for name in (*LEARNERS, "finetune"):
+        rows = metrics(out / name)
+        if not rows:
+            continue
+        last, hit = rows[-1], first_goal(rows)
+        to_goal = f"{hit['train_s'] / 60:.2f}" if hit else "not reached"
+        best = min(r["rmse"] for r in rows)
+        lines.append(f"{name:<14}{last['step']:>10,}{last['train_s'] / 60:>10.2f}{to_goal:>12}"
+                     f"{last['success']:>9.2f}{1000 * last['rmse']:>9.1f}{1000 * best:>9.1f}")  # fmt: skip
+    ref = json.loads((out / "shac" / "reference.json").read_text()) if (out / "shac" / "reference.json").exists() else None
+    if ref:
+        lines.append(f"{'dls':<14}{'':>10}{'':>10}{'':>12}{ref['success']['mean']:>9.2f}"
+                     f"{1000 * ref['rmse']['mean']:>9.1f}")  # fmt: skip
+    goal = f"goal: held-out success ≥ {GOAL_SUCCESS:.0%} and RMSE ≤ {1000 * GOAL_RMSE:.0f} mm, first evaluation that meets it"
+    return "\n".join([goal, *lines])
+
+
+def plot(out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    offset = metrics(out / "shac")[-1]["train_s"] / 60 if metrics(out / "shac") else 0.0
+    for name in (*LEARNERS, "finetune"):
+        rows = metrics(out / name)
+        if not rows:
+            continue
+        shift = offset if name == "finetune" else 0.0  # the fine-tune continues after SHAC's budget
+        m = [shift + r["train_s"] / 60 for r in rows]
+        label = "TD3 fine-tune in PyBullet from SHAC" if name == "finetune" else name.replace("_", " ")
+        ax1.plot(m, [r["success"] for r in rows], "o-", ms=3, label=label)
+        ax2.plot(m, [1000 * r["rmse"] for r in rows], "o-", ms=3, label=label)
+    ref_path = out / "shac" / "reference.json"
+    if ref_path.exists():
+        ref = json.loads(ref_path.read_text())
+        ax1.axhline(ref["success"]["mean"], color="k", lw=0.8, ls="--", label="DLS")
+        ax2.axhline(1000 * ref["rmse"]["mean"], color="k", lw=0.8, ls="--", label="DLS")
+    ax2.axhline(1000 * GOAL_RMSE, color="gray", lw=0.6, ls=":", label="2 cm goal")
+    ax1.set(xlabel="training minutes (one core, evaluations excluded)", ylabel="held-out PyBullet success", ylim=(-0.05, 1.05))
+    ax2.set(xlabel="training minutes (one core, evaluations excluded)", ylabel="held-out RMSE (mm)", yscale="log")
+    ax1.legend(fontsize=7)
+    ax2.legend(fontsize=7)
+    fig.suptitle("GT on the iiwa tracking task: TD3 (PyBullet, twin) vs SHAC (twin gradients)", fontsize=10)
+    fig.tight_layout()
+    png = out / "curves.png"
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return png
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--minutes", type=float, default=5.0, help="training minutes per learner")
+    ap.add_argument("--finetune-minutes", type=float, default=2.0, help="0: no fine-tune")
+    ap.add_argument("--actor", default="gt")
+    ap.add_argument("--robot", default="iiwa")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=Path("runs/bench_algos"))
+    ap.add_argument("--table-only", action="store_true", help="print the table and redraw the figure of --out")
+    ap.add_argument("--record", action="store_true", help="also write the table into RESULTS.md")
+    args = ap.parse_args()
+    out = args.out
+    if not args.table_only:
+        if out.exists() and any(out.iterdir()):
+            raise SystemExit(f"--out {out} exists and is not empty; pick another directory (or --table-only)")
+        out.mkdir(parents=True, exist_ok=True)
+        for name, (flags, every) in LEARNERS.items():
+            train(out / name, args, flags, every, args.minutes)
+        if args.finetune_minutes > 0:
+            flags, every = FINETUNE
+            train(out / "finetune", args, ["--init-from", str(out / "shac"), *flags], every, args.finetune_minutes)
+    with recorded("bench_algos", args.record):
+        print(f"{args.actor} on {args.robot}, tracking task, {args.minutes:g} training minutes per learner, "
+              f"one after the other, one torch thread; fine-tune {args.finetune_minutes:g} min from the SHAC actor")  # fmt: skip
+        print(table(out))
+    png = plot(out)
+    docs = ROOT / "docs" / "algos_wallclock.png"
+    shutil.copyfile(png, docs)
+    print(f"figure: {png} (copied to {docs.relative_to(ROOT)})")
+
+
+if __name__ == "__main__":
+    main()

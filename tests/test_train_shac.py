@@ -1,0 +1,130 @@
+"""`train --algo shac` and `train --init-from` end to end on tiny runs: logs, checkpoints, exact
+resume after a kill, evaluation in PyBullet, Rerun, fine-tuning a SHAC actor with TD3, bad input."""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+
+import pytest
+import torch
+from conftest import one_line_error
+from test_train_cli import final_actor, train_proc
+
+from tools.checkpoint import load_checkpoint
+from tools.evaluate import main as evaluate_main
+from tools.train import main as train_main
+
+# h·E = 8·8 = 64 transitions per window
+SHAC = ["--algo", "shac", "--task", "tracking", "--num-envs", "8", "--set", "shac.horizon=8", "--eval-episodes", "1"]
+
+
+def rows(path) -> list[dict]:
+    return [json.loads(x) for x in path.read_text().splitlines()]
+
+
+def test_shac_run_logs_checkpoints_and_evaluates_in_pybullet(tmp_path, capsys):
+    run = tmp_path / "shac"
+    argv = ["--actor", "gnn", "--device", "cpu", "--out", str(run), *SHAC, "--steps", "1000", "--eval-every", "512"]
+    assert train_main([*argv, "--rerun"]) == 0
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["algo"] == "shac" and cfg["sim"] == "kinematic" and cfg["shac"]["horizon"] == 8
+    metrics = rows(run / "metrics.jsonl")
+    # windows end at multiples of 64: evaluations at the first window past 512, and at the end (1024)
+    assert [r["step"] for r in metrics] == [512, 1024]
+    assert all(0 < r["train_s"] <= r["wall_s"] for r in metrics) and "rmse" in metrics[0]
+    episodes = rows(run / "episodes.jsonl")
+    assert episodes and {"return", "actor_loss", "critic_loss", "grad_norm"} <= set(episodes[-1])
+    assert sum(e["episodes"] for e in episodes) == episodes[-1]["episode"]
+    ck = load_checkpoint(run, robot="iiwa", actor="gnn")
+    assert ck["step"] == 1024 and ck["buffer"] is None and ck["agent"]["windows"] == 16
+    assert (run / "recording.rrd").stat().st_size > 0
+    capsys.readouterr()
+    assert evaluate_main([str(run), "--episodes", "1"]) == 0
+    assert "rmse" in capsys.readouterr().out
+
+
+def test_killed_shac_run_resumes_to_identical_weights(tmp_path):
+    common = ["--actor", "mlp", *SHAC, "--steps", "3072", "--eval-every", "1024", "--checkpoint-every", "512"]
+    ref, killed = tmp_path / "ref", tmp_path / "killed"
+    p = train_proc("--out", str(ref), *common)
+    assert p.wait(timeout=300) == 0, p.stderr.read()[-2000:]
+    p = train_proc("--out", str(killed), *common)
+    t0 = time.time()
+    while time.time() - t0 < 300:
+        if (killed / "checkpoint.pt").exists() and load_checkpoint(killed)["step"] >= 512:
+            break
+        time.sleep(0.02)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert 512 <= load_checkpoint(killed)["step"] < 3072
+    p = train_proc("--resume", str(killed))
+    assert p.wait(timeout=300) == 0, p.stderr.read()[-2000:]
+    a, b = load_checkpoint(ref)["agent"], load_checkpoint(killed)["agent"]
+    for net in ("actor", "critic", "critic_target"):
+        assert all(torch.equal(a[net][k], b[net][k]) for k in a[net]), net
+    strip = ("wall_s", "train_s")
+    ra, rb = ([{k: v for k, v in r.items() if k not in strip} for r in rows(d / "metrics.jsonl")] for d in (ref, killed))
+    assert ra == rb and [r["step"] for r in ra] == [1024, 2048, 3072]
+
+
+def test_minutes_ends_the_session_with_a_checkpoint_that_resumes(tmp_path, capsys):
+    run = tmp_path / "timed"
+    argv = ["--actor", "mlp", "--device", "cpu", "--out", str(run), *SHAC, "--steps", "10000000"]
+    assert train_main([*argv, "--eval-every", "10000000", "--minutes", "0.02"]) == 0
+    out = capsys.readouterr().out
+    at = load_checkpoint(run)["step"]
+    assert 0 < at < 10_000_000 and f"--minutes reached at step {at}" in out and "--resume" in out
+    assert rows(run / "metrics.jsonl")[-1]["step"] == at  # a timed session ends with an evaluation
+    assert train_main(["--resume", str(run), "--steps", str(at + 128)]) == 0
+    assert load_checkpoint(run)["step"] == at + 128
+
+
+def test_td3_fine_tune_starts_from_the_shac_actor(tmp_path):
+    src, tuned = tmp_path / "src", tmp_path / "tuned"
+    assert train_main(["--actor", "gt", "--device", "cpu", "--out", str(src), *SHAC, "--steps", "256"]) == 0
+    # warm-up covers the whole run: TD3 makes no update, so the actor must be the source's
+    argv = ["--init-from", str(src), "--task", "tracking", "--sim", "kinematic", "--num-envs", "4", "--device", "cpu"]
+    tail = ["--steps", "200", "--warmup", "200", "--eval-every", "200", "--eval-episodes", "1", "--out", str(tuned)]
+    assert train_main([*argv, *tail]) == 0
+    cfg = json.loads((tuned / "config.json").read_text())
+    assert cfg["algo"] == "td3" and cfg["actor"] == "gt" and cfg["init_from"]["run"] == str(src)
+    assert cfg["init_from"]["sha256"] == load_checkpoint(src)["digest"]["sha256"]
+    a, b = final_actor(src), load_checkpoint(tuned)["agent"]
+    for net in ("actor", "actor_target"):
+        assert all(torch.equal(a[k], b[net][k]) for k in a), net
+
+
+@pytest.mark.parametrize(
+    "argv, says",
+    [
+        (["--algo", "shac", "--sim", "pybullet"], "use sim kinematic"),
+        (["--algo", "shac", "--batch-size", "32"], "--batch-size is a TD3 setting"),
+        (["--algo", "shac", "--set", "shac.horizon=0"], "shac.horizon must be"),
+        (["--algo", "shac", "--set", "shac.betas=[1, 2]"], "shac.betas must be two numbers"),
+        (["--minutes", "0"], "--minutes must be a positive"),
+        (["--init-from", "nowhere"], "is not a trained run"),
+    ],
+)
+def test_bad_algo_options_are_one_line(argv, says, tmp_path, capsys):
+    err = one_line_error(capsys, train_main, [*argv, "--out", str(tmp_path / "r")])
+    assert says in err
+    assert not (tmp_path / "r" / "config.json").exists()
+
+
+def test_init_from_an_unfit_run_is_refused_before_anything_is_written(tmp_path, capsys):
+    src = tmp_path / "src"
+    assert train_main(["--actor", "mlp", "--device", "cpu", "--out", str(src), *SHAC, "--steps", "128"]) == 0
+    for extra, says in (
+        (["--actor", "gt"], "its actor differs"),
+        (["--task", "paper"], "its observation layout"),
+        (["--robot", "panda"], "its robot differs"),
+        (["--set", "net.mlp_hidden=32"], "its networks"),
+    ):
+        out = tmp_path / "new"
+        err = one_line_error(capsys, train_main, ["--init-from", str(src), "--task", "tracking", *extra, "--out", str(out)])
+        assert says in err, err
+        assert not out.exists() or not any(out.iterdir())
+    err = one_line_error(capsys, train_main, ["--resume", str(src), "--init-from", str(src)])
+    assert "--init-from cannot change" in err
