@@ -111,7 +111,7 @@ def test_study_runs_aggregates_and_resumes_exactly(tmp_path):
     [
         (["--actors", "mlp", "foo"], "unknown actor 'foo'"),
         (["--tasks", "tracking", "nope"], "unknown task 'nope'"),
-        (["--algos", "ppo"], "unknown algo 'ppo'; known: td3"),
+        (["--algos", "ppo"], "unknown algo 'ppo'; known: td3, shac"),
         (["--seeds", "-1"], "seeds must be integers"),
         (["--actors", "gt", "gt"], "twice"),
         (["--robots", "no_such_robot"], "neither a registered robot"),
@@ -164,6 +164,16 @@ def test_grid_from_config_file_and_flags(tmp_path):
     assert settle_grid(tmp_path / "s", None) == grid
     with pytest.raises(StructPriorError, match="other settings \\(steps: 500 there, 600 here\\)"):
         settle_grid(tmp_path / "s", StudyGrid.from_dict(grid.to_dict() | {"steps": 600}))
+
+
+def test_grid_of_both_algorithms_trains_shac_in_the_twin(tmp_path):
+    args = parser().parse_args([str(tmp_path / "s"), "--actors", "mlp", "--seeds", "0", "--algos", "td3", "shac",
+                                "--steps", "2000", "--warmup", "500", "--batch-size", "64"])  # fmt: skip
+    td3, shac = plan(tmp_path / "s", grid_from_args(args))
+    assert (td3.name, shac.name) == ("iiwa_tracking_td3_mlp_seed0", "iiwa_tracking_shac_mlp_seed0")
+    assert "--warmup" in td3.argv and "--warmup" not in shac.argv and "--batch-size" not in shac.argv
+    sim = shac.argv[shac.argv.index("--sim") + 1]
+    assert sim == "kinematic" and shac.argv[shac.argv.index("--algo") + 1] == "shac"
 
 
 def test_stability_start_is_off_the_reference():

@@ -3,8 +3,8 @@
     study runs/study --actors mlp gnn transformer gt --seeds 0 1 42 123 2025 --robots iiwa \\
         --tasks tracking --steps 8000 [--config study.toml] [--set KEY=VALUE ...] [--workers 2]
 
-The grid is actors × seeds × robots × task variants × algorithms (today ``td3``; a trainer with
-``--algo`` gets its value passed on), with one preset, schedule and ``--set`` overrides for all,
+The grid is actors × seeds × robots × task variants × algorithms (``td3``, ``shac``: SHAC trials
+always train in the twin and are not passed the grid's TD3-only --warmup/--batch-size), with one preset, schedule and ``--set`` overrides for all,
 from flags or a small JSON/TOML file (flags win). Every trial is an ordinary ``train`` run
 directory, ``STUDY_DIR/trials/ROBOT_TASK_ALGO_ACTOR_seedS`` (inspect, evaluate or ``train
 --resume`` it alone), its output in ``STUDY_DIR/logs/NAME.log``; after training, ``tools.study_eval``
@@ -262,10 +262,13 @@ def plan(study_dir: Path, grid: StudyGrid) -> list[Trial]:
             raise StructPriorError(f"two trials would both be named {name} (two robots of one file name?)")
         names.add(name)
         run_dir = study_dir / "trials" / name
+        sim = "kinematic" if algo == "shac" else grid.sim  # SHAC learns through the twin only
         argv = ["--robot", robot_arg, "--actor", actor, "--task", task, "--preset", grid.preset,
-                "--seed", str(seed), "--sim", grid.sim, "--num-envs", str(grid.num_envs),
+                "--seed", str(seed), "--sim", sim, "--num-envs", str(grid.num_envs),
                 "--device", grid.device, "--out", str(run_dir)]  # fmt: skip
         for flag in ("steps", "warmup", "batch_size", "eval_every", "eval_episodes", "checkpoint_every"):
+            if algo == "shac" and flag in ("warmup", "batch_size"):  # TD3's settings; SHAC's are shac.*
+                continue
             if getattr(grid, flag) is not None:
                 argv += [f"--{flag.replace('_', '-')}", str(getattr(grid, flag))]
         for k, v in grid.set.items():
@@ -769,7 +772,7 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--seeds", nargs="+", type=int)
     g.add_argument("--robots", nargs="+", help="registered names or URDF paths")
     g.add_argument("--tasks", nargs="+")
-    g.add_argument("--algos", nargs="+", help="training algorithms (today: td3)")
+    g.add_argument("--algos", nargs="+", help="training algorithms: td3, shac")
     s = p.add_argument_group("settings every trial shares (default: the README recipe, preset quick)")
     s.add_argument("--preset")
     s.add_argument("--sim", help="default kinematic")
