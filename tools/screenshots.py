@@ -1,10 +1,10 @@
 """Screenshots of each kind of recording, taken with the real Rerun viewer (the README's pictures).
 
-    python -m tools.screenshots --out docs/img                 # prior, a 3000-step GT run, inspect of it
-    python -m tools.screenshots --train-steps 20000 --run runs/iiwa_gt_quick_tracking_seed0 --out docs/img
+    python -m tools.screenshots --out docs/img             # prior, a 40k-step SHAC GT run (~1 min), inspect of it
+    python -m tools.screenshots --algo td3 --train-steps 8000 --run runs/iiwa_gt_quick_tracking_seed0 --out docs/img
 
 Makes ``prior.rrd`` (``structprior build ROBOT --rerun``), a training recording (``train --rerun``
-of GT on the tracking task in the twin, ``--train-steps`` long) and an ``inspect`` recording of
+of GT on the tracking task in the twin, by ``--algo``, ``--train-steps`` long) and an ``inspect`` recording of
 ``--run`` (default: that fresh run), then opens each in the native viewer with ``rerun FILE
 --screenshot-to PNG`` on a virtual X screen. No clicks: what the PNG shows is what a user sees on
 opening the file with its saved blueprint.
@@ -46,7 +46,9 @@ class VirtualScreen:
 
     def __enter__(self) -> str:
         self.proc = subprocess.Popen(
-            ["Xvfb", self.display, "-screen", "0", "1920x1080x24"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+            # wider than the window: X puts the pointer at the screen's centre, which is then outside
+            # the viewer (a pointer over a view shows a hover tooltip in the screenshot)
+            ["Xvfb", self.display, "-screen", "0", "3600x1200x24"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
         )
         time.sleep(1.5)
         if self.proc.poll() is not None:
@@ -77,7 +79,7 @@ def halve(png: Path) -> None:
     small.save(png, optimize=True)
 
 
-def make_recordings(work: Path, run: Path | None, robot: str, steps: int) -> dict[str, Path]:
+def make_recordings(work: Path, run: Path | None, robot: str, steps: int, algo: str = "shac") -> dict[str, Path]:
     from tools.structprior_cli import main as structprior
     from tools.train import main as train
 
@@ -85,10 +87,10 @@ def make_recordings(work: Path, run: Path | None, robot: str, steps: int) -> dic
     if structprior(["build", robot, "--out", str(work / "prior.json"), "--rerun", str(rec["prior"])]) != 0:
         raise StructPriorError("structprior build failed")
     fresh = work / "run"
-    argv = ["--robot", robot, "--actor", "gt", "--sim", "kinematic", "--task", "tracking", "--threads", "1",
-            "--steps", str(steps), "--eval-every", str(max(steps // 10, 100)), "--eval-episodes", "5",
-            "--out", str(fresh), "--rerun"]
-    if steps < 10_000:  # a short demo run: leave it some learning steps after the preset's warm-up
+    argv = ["--robot", robot, "--actor", "gt", "--algo", algo, "--sim", "kinematic", "--task", "tracking",
+            "--threads", "1", "--steps", str(steps), "--eval-every", str(max(steps // 10, 100)),
+            "--eval-episodes", "5", "--out", str(fresh), "--rerun"]  # fmt: skip
+    if algo == "td3" and steps < 10_000:  # a short demo run: leave it some learning steps after the preset's warm-up
         argv += ["--warmup", str(steps // 3)]
     if train(argv) != 0:
         raise StructPriorError("the training run failed")
@@ -104,7 +106,8 @@ def _main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="screenshots", description=__doc__.split("\n")[0])
     p.add_argument("--out", default="docs/img", help="folder for the PNGs (default docs/img)")
     p.add_argument("--run", type=Path, help="the run to inspect (default: the fresh training run)")
-    p.add_argument("--train-steps", type=int, default=3000, help="length of the recorded GT training run")
+    p.add_argument("--algo", choices=["shac", "td3"], default="shac", help="learner of the recorded GT run")
+    p.add_argument("--train-steps", type=int, default=40_000, help="length of the recorded GT training run")
     p.add_argument("--robot", default="iiwa")
     p.add_argument("--keep", type=Path, help="also keep the .rrd files in this folder")
     args = p.parse_args(argv)
@@ -112,7 +115,7 @@ def _main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp, VirtualScreen() as display:
-        recs = make_recordings(Path(tmp), args.run, args.robot, args.train_steps)
+        recs = make_recordings(Path(tmp), args.run, args.robot, args.train_steps, args.algo)
         for kind, rrd in recs.items():
             png = out / f"recording_{kind}.png"
             screenshot(rrd, png, display)
