@@ -1,8 +1,9 @@
 """GT on one wall-clock budget with three learners — TD3 in PyBullet, TD3 in the kinematic twin,
 SHAC through the twin's gradients — then a TD3 fine-tune in PyBullet from the SHAC actor.
 
-    .venv/bin/python benchmarks/bench_algos.py [--minutes 5] [--finetune-minutes 2] [--seed 0]
-        [--actor gt] [--robot iiwa] [--out runs/bench_algos] [--record]
+    .venv/bin/python benchmarks/bench_algos.py [--minutes 5] [--finetune-minutes 2] [--seeds 0]
+        [--learners td3_pybullet td3_twin shac] [--shac-eval-every 20000] [--actor gt] [--robot iiwa]
+        [--out runs/bench_algos] [--record NAME]
     .venv/bin/python benchmarks/bench_algos.py --table-only --out runs/bench_algos   # table + figure again
 
 Every run is a `train` process (quick preset, tracking task, one torch thread) run one after the
@@ -18,9 +19,9 @@ chosen per learner so that each is evaluated about every 30 training seconds:
 | shac | `--algo shac` (16 envs, h = 16, 200k steps: its learning rates decay over them) | 20,000 |
 | finetune | `--init-from shac --sim pybullet --warmup 0 --set td3.actor_lr=1e-4` | 1,000 |
 
-Prints, per learner, the first training minute at which held-out success ≥ 0.9 with RMSE ≤ 2 cm,
+Run directories are OUT/LEARNER_seedS (the fine-tune: OUT/finetune_seedS). Prints, per run, the first training minute at which held-out success ≥ 0.9 with RMSE ≤ 2 cm,
 the final success / RMSE, and the best RMSE; writes OUT/curves.png (success and RMSE against
-training minutes, DLS dashed) and copies it to docs/algos_wallclock.png.
+training minutes, DLS dashed), copied to ``--figure``.
 """
 
 from __future__ import annotations
@@ -47,9 +48,9 @@ FINETUNE = (["--sim", "pybullet", "--warmup", "0", "--set", "td3.actor_lr=1e-4",
 GOAL_SUCCESS, GOAL_RMSE = 0.9, 0.02
 
 
-def train(out: Path, args, flags: list[str], eval_every: int, minutes: float) -> None:
+def train(out: Path, args, seed: int, flags: list[str], eval_every: int, minutes: float) -> None:
     cmd = [sys.executable, "-m", "tools.train", "--robot", args.robot, "--actor", args.actor, "--preset", "quick"]
-    cmd += ["--task", "tracking", "--seed", str(args.seed), "--device", "cpu", "--threads", "1"]
+    cmd += ["--task", "tracking", "--seed", str(seed), "--device", "cpu", "--threads", "1"]
     cmd += ["--eval-every", str(eval_every), "--checkpoint-every", "100000000", "--minutes", str(minutes)]
     cmd += ["--out", str(out), *flags]
     print(f"\n$ {' '.join(cmd[2:])}", flush=True)
@@ -71,21 +72,33 @@ def first_goal(rows: list[dict]) -> dict | None:
     return next((r for r in rows if r["success"] >= GOAL_SUCCESS and r["rmse"] <= GOAL_RMSE), None)
 
 
+def runs(out: Path) -> list[Path]:
+    """The run directories of OUT, learners in LEARNERS order, then the fine-tunes; by seed."""
+    order = {name: i for i, name in enumerate((*LEARNERS, "finetune"))}
+    found = [d for d in out.glob("*_seed*") if d.is_dir() and d.name.rsplit("_seed", 1)[0] in order]
+    return sorted(found, key=lambda d: (order[d.name.rsplit("_seed", 1)[0]], int(d.name.rsplit("_seed", 1)[1])))
+
+
+def reference(out: Path) -> dict | None:
+    refs = [d / "reference.json" for d in runs(out) if (d / "reference.json").exists()]
+    return json.loads(refs[0].read_text()) if refs else None  # the same held-out targets for every run
+
+
 def table(out: Path) -> str:
-    lines = [f"{'learner':<14}{'steps':>10}{'train min':>10}{'to goal min':>12}{'success':>9}{'RMSE mm':>9}"
+    lines = [f"{'run':<20}{'steps':>10}{'train min':>10}{'to goal min':>12}{'success':>9}{'RMSE mm':>9}"
              f"{'best mm':>9}"]  # fmt: skip
-    for name in (*LEARNERS, "finetune"):
-        rows = metrics(out / name)
+    for run in runs(out):
+        rows = metrics(run)
         if not rows:
             continue
         last, hit = rows[-1], first_goal(rows)
         to_goal = f"{hit['train_s'] / 60:.2f}" if hit else "not reached"
         best = min(r["rmse"] for r in rows)
-        lines.append(f"{name:<14}{last['step']:>10,}{last['train_s'] / 60:>10.2f}{to_goal:>12}"
+        lines.append(f"{run.name:<20}{last['step']:>10,}{last['train_s'] / 60:>10.2f}{to_goal:>12}"
                      f"{last['success']:>9.2f}{1000 * last['rmse']:>9.1f}{1000 * best:>9.1f}")  # fmt: skip
-    ref = json.loads((out / "shac" / "reference.json").read_text()) if (out / "shac" / "reference.json").exists() else None
+    ref = reference(out)
     if ref:
-        lines.append(f"{'dls':<14}{'':>10}{'':>10}{'':>12}{ref['success']['mean']:>9.2f}"
+        lines.append(f"{'dls':<20}{'':>10}{'':>10}{'':>12}{ref['success']['mean']:>9.2f}"
                      f"{1000 * ref['rmse']['mean']:>9.1f}")  # fmt: skip
     goal = f"goal: held-out success ≥ {GOAL_SUCCESS:.0%} and RMSE ≤ {1000 * GOAL_RMSE:.0f} mm, first evaluation that meets it"
     return "\n".join([goal, *lines])
@@ -98,19 +111,20 @@ def plot(out: Path) -> Path:
     import matplotlib.pyplot as plt
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
-    offset = metrics(out / "shac")[-1]["train_s"] / 60 if metrics(out / "shac") else 0.0
-    for name in (*LEARNERS, "finetune"):
-        rows = metrics(out / name)
+    for run in runs(out):
+        rows = metrics(run)
         if not rows:
             continue
-        shift = offset if name == "finetune" else 0.0  # the fine-tune continues after SHAC's budget
+        name, seed = run.name.rsplit("_seed", 1)
+        source = out / f"shac_seed{seed}"  # the fine-tune continues after its SHAC run's budget
+        shift = metrics(source)[-1]["train_s"] / 60 if name == "finetune" and metrics(source) else 0.0
         m = [shift + r["train_s"] / 60 for r in rows]
         label = "TD3 fine-tune in PyBullet from SHAC" if name == "finetune" else name.replace("_", " ")
+        label += f" (seed {seed})"
         ax1.plot(m, [r["success"] for r in rows], "o-", ms=3, label=label)
         ax2.plot(m, [1000 * r["rmse"] for r in rows], "o-", ms=3, label=label)
-    ref_path = out / "shac" / "reference.json"
-    if ref_path.exists():
-        ref = json.loads(ref_path.read_text())
+    ref = reference(out)
+    if ref:
         ax1.axhline(ref["success"]["mean"], color="k", lw=0.8, ls="--", label="DLS")
         ax2.axhline(1000 * ref["rmse"]["mean"], color="k", lw=0.8, ls="--", label="DLS")
     ax2.axhline(1000 * GOAL_RMSE, color="gray", lw=0.6, ls=":", label="2 cm goal")
@@ -132,29 +146,36 @@ def main() -> None:
     ap.add_argument("--finetune-minutes", type=float, default=2.0, help="0: no fine-tune")
     ap.add_argument("--actor", default="gt")
     ap.add_argument("--robot", default="iiwa")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--learners", nargs="+", choices=list(LEARNERS), default=list(LEARNERS))
+    ap.add_argument("--shac-eval-every", type=int, default=20_000, help="SHAC's evaluation interval (steps)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_algos"))
+    ap.add_argument("--figure", type=Path, help="also copy the figure here (docs/algos_wallclock.png)")
     ap.add_argument("--table-only", action="store_true", help="print the table and redraw the figure of --out")
-    ap.add_argument("--record", action="store_true", help="also write the table into RESULTS.md")
+    ap.add_argument("--record", metavar="NAME", help="also write the table into RESULTS.md block NAME (bench_algos)")
     args = ap.parse_args()
     out = args.out
     if not args.table_only:
         if out.exists() and any(out.iterdir()):
             raise SystemExit(f"--out {out} exists and is not empty; pick another directory (or --table-only)")
         out.mkdir(parents=True, exist_ok=True)
-        for name, (flags, every) in LEARNERS.items():
-            train(out / name, args, flags, every, args.minutes)
-        if args.finetune_minutes > 0:
-            flags, every = FINETUNE
-            train(out / "finetune", args, ["--init-from", str(out / "shac"), *flags], every, args.finetune_minutes)
-    with recorded("bench_algos", args.record):
+        for seed in args.seeds:
+            for name in args.learners:
+                flags, every = LEARNERS[name]
+                every = args.shac_eval_every if name == "shac" else every
+                train(out / f"{name}_seed{seed}", args, seed, flags, every, args.minutes)
+            if args.finetune_minutes > 0 and "shac" in args.learners:
+                flags, every = FINETUNE
+                flags = ["--init-from", str(out / f"shac_seed{seed}"), *flags]
+                train(out / f"finetune_seed{seed}", args, seed, flags, every, args.finetune_minutes)
+    with recorded(args.record or "bench_algos", args.record is not None):
         print(f"{args.actor} on {args.robot}, tracking task, {args.minutes:g} training minutes per learner, "
-              f"one after the other, one torch thread; fine-tune {args.finetune_minutes:g} min from the SHAC actor")  # fmt: skip
+              f"one run after the other, one torch thread; fine-tune {args.finetune_minutes:g} min from the SHAC actor")  # fmt: skip
         print(table(out))
     png = plot(out)
-    docs = ROOT / "docs" / "algos_wallclock.png"
-    shutil.copyfile(png, docs)
-    print(f"figure: {png} (copied to {docs.relative_to(ROOT)})")
+    if args.figure:
+        shutil.copyfile(png, args.figure)
+    print(f"figure: {png}" + (f" (copied to {args.figure})" if args.figure else ""))
 
 
 if __name__ == "__main__":

@@ -128,3 +128,14 @@ def test_init_from_an_unfit_run_is_refused_before_anything_is_written(tmp_path, 
         assert not out.exists() or not any(out.iterdir())
     err = one_line_error(capsys, train_main, ["--resume", str(src), "--init-from", str(src)])
     assert "--init-from cannot change" in err
+
+
+def test_init_from_a_damaged_checkpoint_is_one_line(tmp_path, capsys):
+    src = tmp_path / "src"
+    assert train_main(["--actor", "mlp", "--device", "cpu", "--out", str(src), *SHAC, "--steps", "128"]) == 0
+    ck = src / "checkpoint.pt"
+    data = bytearray(ck.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one flipped byte in the middle
+    ck.write_bytes(bytes(data))
+    err = one_line_error(capsys, train_main, ["--init-from", str(src), "--task", "tracking", "--out", str(tmp_path / "n")])
+    assert "checkpoint" in err and ("damaged" in err or "digest" in err), err

@@ -46,9 +46,9 @@ class VirtualScreen:
 
     def __enter__(self) -> str:
         self.proc = subprocess.Popen(
-            # wider than the window: X puts the pointer at the screen's centre, which is then outside
+            # wider than the window (3200 px: the viewer renders at 2x): X puts the pointer at the centre, outside
             # the viewer (a pointer over a view shows a hover tooltip in the screenshot)
-            ["Xvfb", self.display, "-screen", "0", "3600x1200x24"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+            ["Xvfb", self.display, "-screen", "0", "7200x2400x24"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
         )
         time.sleep(1.5)
         if self.proc.poll() is not None:
