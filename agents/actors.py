@@ -107,7 +107,10 @@ class EncoderLayer(nn.Module):
     def split_heads(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         b, n, _ = x.shape
         qkv = self.qkv(self.norm1(x)).view(b, n, 3, self.heads, self.d_head).permute(2, 0, 3, 1, 4)
-        return qkv[0], qkv[1], qkv[2]  # each (B, H, N, d_h)
+        # unbind, not qkv[0], qkv[1], qkv[2]: each index's backward zero-fills a whole (3, B, H, N, d_h)
+        # gradient (9 % of GT's actor update at batch 128); unbind's backward is one stack
+        q, k, v = qkv.unbind(0)
+        return q, k, v  # each (B, H, N, d_h)
 
     def forward(
         self, x: torch.Tensor, bias: torch.Tensor | None = None, node_weight: torch.Tensor | None = None
