@@ -139,6 +139,9 @@ class TD3Config:
     grad_clip: float = 1.0
     train_every: int = 1  # env steps per update round (PyBullet)
     updates_per_round: int = 1  # updates per round; with the kinematic twin: per vector step
+    # transitions after the warm-up in which only the critics learn (ours; 0 = the paper's): an actor
+    # started from another run (train --init-from) is otherwise first moved by an unfitted critic
+    critic_warmup_steps: int = 0
 
     def __post_init__(self):
         check_fields(self, TD3_RANGES, "td3.")
@@ -162,4 +165,5 @@ TD3_RANGES = {
     "grad_clip": POSITIVE,
     "train_every": COUNT,
     "updates_per_round": Range(1, 10**4),
+    "critic_warmup_steps": Range(0, 10**12),
 }

@@ -63,9 +63,10 @@ class TD3:
         return r + cfg.gamma * (1.0 - terminated) * torch.min(q1, q2)
 
     # --- one update round ---------------------------------------------------------------------
-    def update(self, batch, generator: torch.Generator | None = None) -> dict[str, float]:
+    def update(self, batch, generator: torch.Generator | None = None, actor: bool = True) -> dict[str, float]:
+        """One critic update, and an actor update every ``policy_delay`` (``actor=False``: critic only)."""
         out = self.update_critic(batch, generator)
-        if self.critic_updates % self.cfg.policy_delay == 0:
+        if actor and self.critic_updates % self.cfg.policy_delay == 0:
             out |= self.update_actor(batch[0])
         return out
 

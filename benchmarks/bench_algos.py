@@ -17,7 +17,7 @@ chosen per learner so that each is evaluated about every 30 training seconds:
 | td3_pybullet | `--sim pybullet` (one env) | 1,000 |
 | td3_twin | `--sim kinematic --num-envs 16` (the best TD3 setting of bench_actors) | 2,000 |
 | shac | `--algo shac` (16 envs, h = 16, 200k steps: its learning rates decay over them) | 20,000 |
-| finetune | `--init-from shac --sim pybullet --warmup 0 --set td3.actor_lr=1e-4` | 1,000 |
+| finetune | `--init-from shac --sim pybullet --warmup 0 --set td3.critic_warmup_steps=1000 --set td3.actor_lr=1e-4` | 1,000 |
 
 Run directories are OUT/LEARNER_seedS (the fine-tune: OUT/finetune_seedS). Prints, per run, the first training minute at which held-out success ≥ 0.9 with RMSE ≤ 2 cm,
 the final success / RMSE, and the best RMSE; writes OUT/curves.png (success and RMSE against
@@ -44,7 +44,10 @@ LEARNERS = {
     # SHAC's learning rates decay over the run's steps: its default 200k is ~5 min of GT here
     "shac": (["--algo", "shac"], 20_000),
 }
-FINETUNE = (["--sim", "pybullet", "--warmup", "0", "--set", "td3.actor_lr=1e-4", *MANY], 1_000)
+# the fine-tune: the actor fills the buffer from the start; for its first 1000 transitions only the
+# critics learn (without that the fresh critic first pulled a 1.2 mm policy to 32 mm), then a slow actor
+FINETUNE = (["--sim", "pybullet", "--warmup", "0", "--set", "td3.critic_warmup_steps=1000",
+             "--set", "td3.actor_lr=1e-4", *MANY], 1_000)  # fmt: skip
 GOAL_SUCCESS, GOAL_RMSE = 0.9, 0.02
 
 
@@ -85,22 +88,25 @@ def reference(out: Path) -> dict | None:
 
 
 def table(out: Path) -> str:
-    lines = [f"{'run':<20}{'steps':>10}{'train min':>10}{'to goal min':>12}{'success':>9}{'RMSE mm':>9}"
-             f"{'best mm':>9}"]  # fmt: skip
+    lines = [f"{'run':<20}{'steps':>10}{'train min':>10}{'to 90 % min':>12}{'to goal min':>12}{'success':>9}"
+             f"{'RMSE mm':>9}{'best mm':>9}"]  # fmt: skip
     for run in runs(out):
         rows = metrics(run)
         if not rows:
             continue
         last, hit = rows[-1], first_goal(rows)
         to_goal = f"{hit['train_s'] / 60:.2f}" if hit else "not reached"
+        hit90 = next((r for r in rows if r["success"] >= GOAL_SUCCESS), None)
+        to_90 = f"{hit90['train_s'] / 60:.2f}" if hit90 else "not reached"
         best = min(r["rmse"] for r in rows)
-        lines.append(f"{run.name:<20}{last['step']:>10,}{last['train_s'] / 60:>10.2f}{to_goal:>12}"
+        lines.append(f"{run.name:<20}{last['step']:>10,}{last['train_s'] / 60:>10.2f}{to_90:>12}{to_goal:>12}"
                      f"{last['success']:>9.2f}{1000 * last['rmse']:>9.1f}{1000 * best:>9.1f}")  # fmt: skip
     ref = reference(out)
     if ref:
-        lines.append(f"{'dls':<20}{'':>10}{'':>10}{'':>12}{ref['success']['mean']:>9.2f}"
+        lines.append(f"{'dls':<20}{'':>10}{'':>10}{'':>12}{'':>12}{ref['success']['mean']:>9.2f}"
                      f"{1000 * ref['rmse']['mean']:>9.1f}")  # fmt: skip
-    goal = f"goal: held-out success ≥ {GOAL_SUCCESS:.0%} and RMSE ≤ {1000 * GOAL_RMSE:.0f} mm, first evaluation that meets it"
+    goal = (f"times are training minutes (evaluations excluded) at the first evaluation with held-out success ≥ "
+            f"{GOAL_SUCCESS:.0%} (to 90 %), and with that and RMSE ≤ {1000 * GOAL_RMSE:.0f} mm (to goal)")
     return "\n".join([goal, *lines])
 
 

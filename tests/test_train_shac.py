@@ -139,3 +139,14 @@ def test_init_from_a_damaged_checkpoint_is_one_line(tmp_path, capsys):
     ck.write_bytes(bytes(data))
     err = one_line_error(capsys, train_main, ["--init-from", str(src), "--task", "tracking", "--out", str(tmp_path / "n")])
     assert "checkpoint" in err and ("damaged" in err or "digest" in err), err
+
+
+def test_init_from_a_run_whose_config_is_a_pipe_does_not_hang(tmp_path, capsys):
+    import os
+
+    src = tmp_path / "src"
+    src.mkdir()
+    os.mkfifo(src / "config.json")
+    (src / "checkpoint.pt").write_bytes(b"PK")
+    err = one_line_error(capsys, train_main, ["--init-from", str(src), "--out", str(tmp_path / "n")])
+    assert "not a regular file" in err

@@ -67,6 +67,7 @@ class FakeAgent:
 
     def __init__(self):
         self.updates, self.explored, self.random = 0, 0, 0
+        self.critic_only = 0  # updates asked to leave the actor alone (td3.critic_warmup_steps)
         self.actor = torch.nn.Linear(D, N)
         self.w = torch.zeros(())
 
@@ -78,8 +79,9 @@ class FakeAgent:
         self.explored += 1
         return torch.rand(s.shape[0], N, generator=gen) * 0.1
 
-    def update(self, batch, gen):
+    def update(self, batch, gen, actor=True):
         self.updates += 1
+        self.critic_only += not actor
         self.w = self.w + batch[0].sum() + batch[2].sum()
         return {"critic_loss": float(self.w)}
 
@@ -139,6 +141,14 @@ def test_schedule(tmp_path):
     assert read_steps(tmp_path / "metrics.jsonl") == [100, 200] and len(evals) == 2
     assert read_steps(tmp_path / "episodes.jsonl") == [40, 80, 120, 160, 200]
     assert trainer.episode == 20
+
+
+def test_critic_warmup_holds_the_actor_for_its_steps(tmp_path):
+    # warm-up 40 transitions, then 40 of critic-only updates: rounds of 3 updates per 2 transitions
+    trainer, _, agent, _ = make(tmp_path, critic_warmup_steps=40)
+    trainer.train()
+    assert agent.updates == (200 - 40) // 2 * 3
+    assert agent.critic_only == 40 // 2 * 3  # the vector steps that end at 44 … 80 (step ≤ 80)
 
 
 def test_checkpoints_wait_for_episode_ends_without_mid_episode_state(tmp_path, monkeypatch):

@@ -167,6 +167,8 @@ def init_source(args) -> tuple[RunConfig, dict]:
     src = Path(args.init_from)
     if not os.path.lexists(src / "config.json") or not os.path.lexists(src / CHECKPOINT_NAME):
         raise StructPriorError(f"--init-from {src} is not a trained run (it needs config.json and {CHECKPOINT_NAME})")
+    if not (src / "config.json").is_file():  # a pipe would block the read forever
+        raise StructPriorError(f"--init-from {src}: its config.json is not a regular file")
     src_cfg = read_run_config(src)
     ck = load_checkpoint(src, robot=src_cfg.robot, actor=src_cfg.actor)
     if not isinstance(ck.get("agent"), dict) or not isinstance(ck["agent"].get("actor"), dict):

@@ -239,8 +239,9 @@ class Trainer:
         if self.step <= td.warmup_steps:
             return
         rounds = self.step // td.train_every - before // td.train_every
+        actor = self.step > td.warmup_steps + td.critic_warmup_steps
         for _ in range(rounds * td.updates_per_round):
-            losses = self.agent.update(self.buffer.sample(td.batch_size, self.gen), self.gen)
+            losses = self.agent.update(self.buffer.sample(td.batch_size, self.gen), self.gen, actor=actor)
             self.last_losses |= losses  # actor loss only on delayed updates: keep the newest one
 
     # --- evaluation ---------------------------------------------------------------------------------
