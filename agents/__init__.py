@@ -2,14 +2,25 @@
 the policy wrapper that evaluates a trained actor. Independent of ``envs``: actors are built from
 a prior and an observation layout, whatever env declared it."""
 
-from agents.actors import ACTORS, GNNActor, GTActor, MLPActor, TransformerActor, TwinCritic, make_actor
+from agents.actors import (
+    ACTORS,
+    AGNOSTIC_ACTORS,
+    GNNActor,
+    GTActor,
+    MLPActor,
+    TransformerActor,
+    TwinCritic,
+    UniversalGTActor,
+    make_actor,
+)
 from agents.buffer import ReplayBuffer
 from agents.config import NetConfig, TD3Config
-from agents.policy import ActorPolicy
+from agents.policy import ActorPolicy, UniversalPolicy
 from agents.td3 import TD3
 
 __all__ = [
     "ACTORS",
+    "AGNOSTIC_ACTORS",
     "ActorPolicy",
     "GNNActor",
     "GTActor",
@@ -20,5 +31,7 @@ __all__ = [
     "TD3Config",
     "TransformerActor",
     "TwinCritic",
+    "UniversalGTActor",
+    "UniversalPolicy",
     "make_actor",
 ]

@@ -21,6 +21,7 @@ from agents.config import NetConfig
 from structprior.layout import ObsLayout
 from structprior.nn import NodeFeatureEncoder, StructuralAttentionBias
 from structprior.prior import StructuralPrior
+from structprior.universal import RAW_DIM
 
 
 def sinusoidal_encoding(n: int, d: int) -> torch.Tensor:
@@ -119,8 +120,8 @@ class EncoderLayer(nn.Module):
         mask = None if bias is None else bias.to(q.dtype)
         att = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, H, N, d_h)
         att = self.out(att.transpose(1, 2).reshape(x.shape))
-        if node_weight is not None:
-            att = att * node_weight[:, None]
+        if node_weight is not None:  # (N,) for one arm or (B, N) per sample
+            att = att * node_weight[..., None]
         x = x + att
         return x + self.ff(self.norm2(x))
 
@@ -225,13 +226,89 @@ class GTActor(BoundedActor):
         return torch.stack([b() for b in self.biases])
 
 
-ACTORS = {cls.kind: cls for cls in (MLPActor, GNNActor, TransformerActor, GTActor)}
+class UniversalGTActor(BoundedActor):
+    """The robot-agnostic GT (method §11): one network for any arm of up to M joints.
+
+    It reads the padded observation of ``structprior.universal`` (node features with per-joint
+    descriptors, mask, P, A, per sample), so a batch may mix arms of different N. Same stages as
+    :class:`GTActor` with three changes: the graph layers use each sample's A; the attention bias
+    is B_h = α_h P + β_h A per sample (a per-pair learned Δ_h would bind the network to one
+    arm), with padded keys masked out; and a shared per-joint head maps [f_i ‖ mean_j f_j] to
+    u_i, so the output has one entry per joint of whichever arm. No positional encoding: a
+    joint's chain position is one of its descriptors. Outputs ã = tanh(u) ∈ [−1, 1]^M (a_max 1;
+    the robot scales, ``RobotTable.decode``); padded entries are 0.
+    """
+
+    kind = "ugt"
+
+    def __init__(self, prior: StructuralPrior | None, net: NetConfig, a_max: float, layout: ObsLayout):
+        super().__init__()
+        layout.require("nodes", "mask", "P", "A")
+        m = layout.slice("mask").stop - layout.slice("mask").start
+        self.layout, self.m, self.heads = layout, m, net.heads
+        self.node_dim = (layout.slice("nodes").stop - layout.slice("nodes").start) // m
+        d, dg = net.d_model, net.gnn_hidden
+        self.node_mlp = nn.Sequential(nn.Linear(self.node_dim, dg), nn.LeakyReLU(), nn.Linear(dg, dg), nn.LeakyReLU())
+        self.graph_layers = nn.ModuleList(GatedGraphLayer(dg) for _ in range(net.gnn_layers))
+        self.w_in = nn.Linear(dg, d)
+        self.alpha = nn.Parameter(torch.ones(net.layers, net.heads))  # α_h: scale of P, init 1 as GT's
+        self.beta = nn.Parameter(torch.zeros(net.layers, net.heads))  # β_h: scale of A
+        self.layers = nn.ModuleList(EncoderLayer(d, net.heads, net.ff_dim) for _ in range(net.layers))
+        self.norm = nn.LayerNorm(d)
+        self.local = nn.Linear(dg, d)
+        self.gate = nn.Linear(2 * d, d)
+        self.fuse_norm = nn.LayerNorm(d)
+        self.head = nn.Sequential(nn.Linear(2 * d, net.head_hidden), nn.ELU(), nn.Linear(net.head_hidden, 1))
+        self.a_max = 1.0
+
+    def unpack(self, s: torch.Tensor):
+        b, m, get = s.shape[0], self.m, self.layout.get
+        x = get(s, "nodes").reshape(b, m, self.node_dim)
+        return x, get(s, "mask"), get(s, "P").reshape(b, m, m), get(s, "A").reshape(b, m, m)
+
+    def attention_biases(self, P: torch.Tensor, A: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """(layers, B, H, M, M): α_h P + β_h A, and −10⁴ on padded keys."""
+        key_mask = (mask[:, None, None, :] - 1.0) * 1e4
+        return (self.alpha[:, None, :, None, None] * P[None, :, None] + self.beta[:, None, :, None, None] * A[None, :, None]
+                + key_mask[None])  # fmt: skip
+
+    def encode(self, s: torch.Tensor, return_attention: bool = False):
+        x, mask, P, A = self.unpack(s)
+        h = self.node_mlp(x)
+        for layer in self.graph_layers:
+            h = layer(h, A)
+        z = self.w_in(h)
+        w = x[..., RAW_NODE_W] * mask  # the node weight w_i (a descriptor) scales attention outputs
+        maps = []
+        for bias, layer in zip(self.attention_biases(P, A, mask), self.layers):
+            if return_attention:
+                maps.append(layer.attention_map(z, bias))
+            z = layer(z, bias, w)
+        t = self.norm(z)
+        g = self.local(h)
+        beta = torch.sigmoid(self.gate(torch.cat([g, t], dim=-1)))
+        f = self.fuse_norm(beta * g + (1 - beta) * t)
+        return (f, maps) if return_attention else f
+
+    def preact(self, s: torch.Tensor) -> torch.Tensor:
+        f = self.encode(s)
+        mask = self.layout.get(s, "mask")
+        ctx = (f * mask[..., None]).sum(1) / mask.sum(1, keepdim=True).clamp_min(1.0)
+        u = self.head(torch.cat([f, ctx[:, None].expand_as(f)], dim=-1)).squeeze(-1)
+        return u * mask  # padding: u = 0, a = 0
+
+
+RAW_NODE_W = RAW_DIM + 2  # column of w_i in a node's features (structprior.universal: features, then l, r, w)
+
+ACTORS = {cls.kind: cls for cls in (MLPActor, GNNActor, TransformerActor, GTActor)}  # the paper's four
+AGNOSTIC_ACTORS = {UniversalGTActor.kind: UniversalGTActor}  # robot-agnostic (method §11)
 
 
 def make_actor(kind: str, prior: StructuralPrior, net: NetConfig, a_max: float, layout: ObsLayout) -> nn.Module:
-    if kind not in ACTORS:
-        raise ValueError(f"unknown actor '{kind}'; known: {', '.join(ACTORS)}")
-    return ACTORS[kind](prior, net, a_max, layout)
+    known = ACTORS | AGNOSTIC_ACTORS
+    if kind not in known:
+        raise ValueError(f"unknown actor '{kind}'; known: {', '.join(known)}")
+    return known[kind](prior, net, a_max, layout)
 
 
 class TwinCritic(nn.Module):

@@ -19,3 +19,19 @@ class ActorPolicy:
         return self.actor(torch.as_tensor(obs, dtype=torch.float32, device=self.device)[None])[0].cpu().numpy()
 
     __call__ = act
+
+
+class UniversalPolicy(ActorPolicy):
+    """A robot-agnostic actor (``ugt``) on one robot: its own observation → the padded universal one
+    (``table.encode``) → the actor → that robot's joint velocities (``table.decode``)."""
+
+    def __init__(self, actor: nn.Module, table, device: str | torch.device = "cpu"):
+        super().__init__(actor, device)
+        self.table = table
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        s = torch.as_tensor(obs, dtype=torch.float32, device=self.device)[None]
+        return self.table.decode(self.actor(self.table.encode(s)))[0].cpu().numpy()
+
+    __call__ = act

@@ -200,6 +200,37 @@ def _ur5() -> RobotSpec:
 
 _FACTORIES = {"iiwa": _iiwa, "panda": _panda, "ur5": _ur5}
 
+# More serial arms of example-robot-data, by name: (URDF under its robots/ folder, base, ee; None =
+# the chain extraction's own choice). Their specs are derived from the file (robots.auto), not tuned.
+# Split for the robot-agnostic actor (method §11): TRAIN_ARMS train it, HELD_OUT_ARMS are ours to
+# check transfer while developing, TEST_ARMS are never trained or tuned on (zero-shot test only).
+EXAMPLE_ARMS = {
+    "ur3": ("ur_description/urdf/ur3_robot.urdf", None, "tool0"),
+    "ur10": ("ur_description/urdf/ur10_robot.urdf", None, "tool0"),
+    "so101": ("so_arm_description/urdf/so101.urdf", None, None),
+    "tiago_arm": ("tiago_description/robots/tiago_no_hand.urdf", "torso_lift_link", "arm_tool_link"),
+    "xarm7": ("xarm_description/urdf/xarm7.urdf", None, None),
+    "z1": ("z1_description/urdf/z1.urdf", None, None),
+    "kinova_j2s6s200": ("kinova_description/robots/kinova.urdf", None, "j2s6s200_end_effector"),
+    "so100": ("so_arm_description/urdf/so100.urdf", None, None),
+    "tiago_pro_left": ("tiago_pro_description/robots/tiago_pro.urdf", "torso_lift_link", "arm_left_tool_link"),
+    "baxter_left": ("baxter_description/urdf/baxter.urdf", "torso", "left_hand_link"),
+    "pr2_left": ("pr2_description/urdf/pr2.urdf", "torso_lift_link", "l_wrist_roll_link"),
+    "talos_left_arm": ("talos_data/robots/talos_left_arm.urdf", None, None),
+    "romeo_left": ("romeo_description/urdf/romeo.urdf", "torso", "l_wrist"),
+}
+TRAIN_ARMS = ("iiwa", "panda", "ur5")
+HELD_OUT_ARMS = ("ur3", "ur10", "so101", "tiago_arm")
+TEST_ARMS = tuple(a for a in EXAMPLE_ARMS if a not in HELD_OUT_ARMS)
+
+
+def example_arm(name: str) -> RobotSpec:
+    """The derived spec of an :data:`EXAMPLE_ARMS` arm."""
+    from robots.auto import derive_spec  # lazy: pinocchio
+
+    rel, base, ee = EXAMPLE_ARMS[name]
+    return derive_spec(_erd(rel), base=base, ee=ee, name=name)
+
 
 def names() -> tuple[str, ...]:
     return tuple(_FACTORIES)

@@ -258,11 +258,14 @@ def resolve(name_or_path: str | Path, **overrides) -> RobotSpec:
     key = str(name_or_path)
     if key in robots.names():
         return _apply(robots.get(key), overrides)
+    if key in robots.EXAMPLE_ARMS and not Path(key).is_file():
+        return _apply(robots.example_arm(key), overrides)
     path = Path(key)
     if path.is_file():
         spec = registered_for(path)
         return derive_spec(path, **overrides) if spec is None else _apply(spec, overrides)
-    raise StructPriorError(f"'{key}' is neither a URDF file nor a known robot ({', '.join(robots.names())})")
+    known = ", ".join((*robots.names(), *robots.EXAMPLE_ARMS))
+    raise StructPriorError(f"'{key}' is neither a URDF file nor a known robot ({known})")
 
 
 def registered_for(path: Path) -> RobotSpec | None:

@@ -207,7 +207,7 @@ def test_resolve_path_and_nonsense(tmp_path):
     assert resolve(urdf, name="two_link") == derive_spec(urdf, name="two_link")
     with pytest.raises(StructPriorError) as exc:
         resolve("nonsense")
-    assert _one_line(exc) == "'nonsense' is neither a URDF file nor a known robot (iiwa, panda, ur5)"
+    assert _one_line(exc).startswith("'nonsense' is neither a URDF file nor a known robot (iiwa, panda, ur5, ur3,")
 
 
 def test_planar_arm(write_urdf):

@@ -29,7 +29,7 @@ from __future__ import annotations
 import re
 from dataclasses import asdict, dataclass, field, fields, replace
 
-from agents.actors import ACTORS
+from agents.actors import ACTORS, AGNOSTIC_ACTORS
 from agents.config import COUNT, NetConfig, Range, TD3Config, build_dataclass, check_fields
 from agents.shac import SHACConfig
 from envs.task import TaskConfig, make_task
@@ -48,7 +48,7 @@ RUN_RANGES = {
     "checkpoint_every": COUNT,
 }
 CHOICES = {
-    "actor": tuple(ACTORS),
+    "actor": (*ACTORS, *AGNOSTIC_ACTORS),
     "algo": ALGOS,
     "preset": PRESET_NAMES,
     "sim": SIMS,
@@ -58,7 +58,7 @@ CHOICES = {
 
 @dataclass(frozen=True)
 class RunConfig:
-    robot: str = "iiwa"  # registered name or URDF path
+    robot: str = "iiwa"  # registered name or URDF path; several, comma-separated, for actor ugt
     actor: str = "gt"  # mlp | gnn | transformer | gt
     algo: str = "td3"  # td3 | shac (see the module docstring)
     preset: str = "paper"
@@ -76,7 +76,7 @@ class RunConfig:
     task: TaskConfig = field(default_factory=TaskConfig)
     shac: SHACConfig = field(default_factory=SHACConfig)
     init_from: dict | None = None  # {"run", "step", "sha256"} of the checkpoint whose actor this run started from
-    robot_spec: dict | None = None  # the resolved RobotSpec (RobotSpec.to_dict), filled when a run is made
+    robot_spec: dict | list | None = None  # the resolved RobotSpec(s) (RobotSpec.to_dict), filled when a run is made
 
     def __post_init__(self):
         """Every field checked here, however the config was made (preset, --set, config.json)."""
@@ -97,8 +97,17 @@ class RunConfig:
             isinstance(self.init_from, dict) and set(self.init_from) == {"run", "step", "sha256"}
         ):
             raise StructPriorError('init_from must be null or {"run", "step", "sha256"} (written by --init-from)')
-        if self.robot_spec is not None and not isinstance(self.robot_spec, dict):
-            raise StructPriorError(f"robot_spec must be a JSON object, got {type(self.robot_spec).__name__}")
+        if self.actor in AGNOSTIC_ACTORS and self.sim != "kinematic":
+            raise StructPriorError(f"actor {self.actor} trains in the twin (several arms at once): use --sim kinematic")
+        several = "," in self.robot
+        if several and self.actor not in AGNOSTIC_ACTORS:
+            raise StructPriorError(f"several robots ({self.robot}) need a robot-agnostic actor: --actor ugt")
+        spec = self.robot_spec
+        if isinstance(spec, list):
+            if not several or not spec or not all(isinstance(x, dict) for x in spec):
+                raise StructPriorError("robot_spec is a list only for several robots, one JSON object each")
+        elif spec is not None and not isinstance(spec, dict):
+            raise StructPriorError(f"robot_spec must be a JSON object, got {type(spec).__name__}")
 
     def to_dict(self) -> dict:
         return asdict(self) | {"shac": self.shac.to_dict()}

@@ -1,6 +1,7 @@
 """`evaluate RUN_DIR_OR_CHECKPOINT [--episodes N] [--stability] [--robot R]`: method §7 metrics of a
 trained actor on its robot's held-out targets (in PyBullet, on the run's task), mean ± std, with the
-DLS reference beside it. Writes ``evaluation.json`` next to the checkpoint.
+DLS reference beside it. Writes ``evaluation.json`` next to the checkpoint. A robot-agnostic run
+(actor ``ugt``) is evaluated on each robot it trained on, or zero-shot on ``--robot NAME|URDF[,…]``.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import sys
 import torch
 
 import robots
-from agents import ActorPolicy, make_actor
+from agents import AGNOSTIC_ACTORS, ActorPolicy, UniversalPolicy, make_actor
 from envs import TrackingEnv
 from envs.dls import DLSController
 from envs.evaluation import STABILITY_LEVELS, evaluate_policy, format_table, stability_study
@@ -21,8 +22,9 @@ from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
 from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
+from structprior.universal import RobotTable
 from tools.checkpoint import first_line, load_checkpoint, resolve_checkpoint
-from tools.common import run_cli
+from tools.common import run_cli, spec_chain_and_prior
 from tools.config import RunConfig
 
 
@@ -31,7 +33,8 @@ def load_policy(path: str) -> tuple[ActorPolicy, RunConfig, dict]:
     ck = load_checkpoint(path)
     try:
         cfg = RunConfig.from_dict(ck["config"])
-        robots.RobotSpec.from_dict(cfg.robot_spec)
+        for spec in cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec]:
+            robots.RobotSpec.from_dict(spec)
         prior = StructuralPrior.from_dict(ck["prior"], where=f"{path} (prior)")
         layout = ObsLayout.from_dict(ck["layout"])
         actor = make_actor(cfg.actor, prior, cfg.net, float(ck["a_max"]), layout)
@@ -59,7 +62,8 @@ def evaluate_dls(args) -> int:
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="evaluate", description=__doc__.split("\n")[0])
     p.add_argument("run", metavar="RUN_DIR_OR_CHECKPOINT", help="or 'dls' for the reference controller alone")
-    p.add_argument("--robot", help="robot name or URDF for 'dls' (default iiwa); a run evaluates on its own robot")
+    p.add_argument("--robot", help="robot name or URDF for 'dls' (default iiwa); a run evaluates on its own robot, "
+                   "a ugt run also on any other arm (comma-separated)")  # fmt: skip
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--stability", action="store_true", help="run the method §7 perturbation study too")
     return p
@@ -75,9 +79,12 @@ def _main(argv: list[str] | None = None) -> int:
     if os.path.lexists(path) and not path.is_file():  # checked before minutes of evaluation, not after
         raise StructPriorError(f"{path} is not a regular file, and evaluate writes its results there; move it away")
     policy, cfg, ck = load_policy(args.run)
+    if cfg.actor in AGNOSTIC_ACTORS:
+        return evaluate_agnostic(args, policy, cfg, ck, path)
     if args.robot is not None and args.robot != cfg.robot:
         raise StructPriorError(
             f"{args.run} is a policy of robot '{cfg.robot}'; actors are bound to their robot's joints, drop --robot"
+            " (the robot-agnostic actor ugt runs on any arm)"
         )
     env = TrackingEnv(robots.RobotSpec.from_dict(cfg.robot_spec), cfg.task)
     dls = DLSController.for_env(env)
@@ -98,6 +105,37 @@ def _main(argv: list[str] | None = None) -> int:
             print(f"\nσ_q = {sigma:.2f} rad\n{format_table(sub)}")
         out["stability"] = {n: {str(s): v for s, v in study[n].items()} for n in study}
     env.close()
+    atomic_write_text(path, json.dumps(out, indent=1))
+    print(f"\nwrote {path}")
+    return 0
+
+
+def evaluate_agnostic(args, policy: ActorPolicy, cfg: RunConfig, ck: dict, path) -> int:
+    """A robot-agnostic policy on its training robots, or zero-shot on ``--robot`` (any serial arm
+    of up to ``MAX_JOINTS`` joints; a registered name or a URDF), beside the DLS controller."""
+    if args.stability:
+        raise StructPriorError("--stability is not offered for the robot-agnostic actor yet; drop it")
+    trained = [s["name"] for s in (cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec])]
+    names = [r.strip() for r in args.robot.split(",")] if args.robot else None
+    specs = [robots.resolve(n) for n in names] if names else [robots.RobotSpec.from_dict(d) for d in (
+        cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec])]  # fmt: skip
+    out = {"step": ck["step"], "actor": cfg.actor, "trained_on": trained, "episodes": args.episodes, "robots": {}}
+    for spec in specs:
+        prior = spec_chain_and_prior(spec, cfg.prior)[1]
+        env = TrackingEnv(spec, cfg.task)
+        try:
+            table = RobotTable(prior, env.layout, env.a_max)  # one line if the arm has too many joints
+            with torch.no_grad():
+                results = {
+                    cfg.actor: evaluate_policy(env, UniversalPolicy(policy.actor, table), args.episodes)[0],
+                    "dls": evaluate_policy(env, DLSController.for_env(env), args.episodes)[0],
+                }
+        finally:
+            env.close()
+        seen = "trained on" if spec.name in trained else "zero-shot"
+        print(f"\n{cfg.actor} on {spec.name} ({prior.n} joints, {seen}), step {ck['step']}, {args.episodes} held-out episodes")
+        print(format_table(results))
+        out["robots"][spec.name] = {"joints": prior.n, "seen": spec.name in trained, "metrics": results}
     atomic_write_text(path, json.dumps(out, indent=1))
     print(f"\nwrote {path}")
     return 0

@@ -36,7 +36,7 @@ from pathlib import Path
 import torch
 
 import robots
-from agents.actors import ACTORS
+from agents.actors import ACTORS, AGNOSTIC_ACTORS
 from envs.task import TASKS
 from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
@@ -181,17 +181,17 @@ def init_source(args) -> tuple[RunConfig, dict]:
 def check_init_source(src: str, src_cfg: RunConfig, ck: dict, cfg: RunConfig) -> dict:
     """Refuse a source whose actor could not be this run's (one line naming the difference);
     return the ``init_from`` record of config.json."""
-    n = len(cfg.robot_spec["home"])
-    same = {
-        "actor": (src_cfg.actor, cfg.actor),
-        "robot": (src_cfg.robot_spec, cfg.robot_spec),
-        "prior": (src_cfg.prior, cfg.prior),
-        "networks (net.*)": (src_cfg.net, cfg.net),
-        "observation layout (task variant)": (
-            observation_layout(src_cfg.task, n).to_dict(),
-            observation_layout(cfg.task, n).to_dict(),
-        ),
-    }
+    same = {"actor": (src_cfg.actor, cfg.actor), "networks (net.*)": (src_cfg.net, cfg.net)}
+    if cfg.actor not in AGNOSTIC_ACTORS:  # a robot-agnostic actor may start a run on other arms
+        n = len(cfg.robot_spec["home"])
+        same |= {
+            "robot": (src_cfg.robot_spec, cfg.robot_spec),
+            "prior": (src_cfg.prior, cfg.prior),
+            "observation layout (task variant)": (
+                observation_layout(src_cfg.task, n).to_dict(),
+                observation_layout(cfg.task, n).to_dict(),
+            ),
+        }
     for what, (a, b) in same.items():
         if a != b:
             shown = f" ('{a}', not '{b}')" if isinstance(a, str) else ""
@@ -202,7 +202,9 @@ def check_init_source(src: str, src_cfg: RunConfig, ck: dict, cfg: RunConfig) ->
 
 def default_out(cfg: RunConfig) -> Path:
     task = "" if cfg.task.variant == "paper" else f"_{cfg.task.variant}"
-    return Path(f"runs/{cfg.robot_spec['name']}_{cfg.actor}_{cfg.preset}{task}_seed{cfg.seed}")
+    specs = cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec]
+    names = "+".join(s["name"] for s in specs)
+    return Path(f"runs/{names}_{cfg.actor}_{cfg.preset}{task}_seed{cfg.seed}")
 
 
 def _kind(mode: int) -> str:
@@ -284,7 +286,8 @@ def read_run_config(run_dir: Path) -> RunConfig:
         cfg = RunConfig.from_dict(json.loads(path.read_text()))
         if cfg.robot_spec is None or cfg.prior == "auto":
             raise StructPriorError("robot_spec or prior is not resolved")
-        robots.RobotSpec.from_dict(cfg.robot_spec)
+        for spec in cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec]:
+            robots.RobotSpec.from_dict(spec)
     except OSError as exc:
         raise StructPriorError(f"cannot read {path}: {exc.strerror}") from None
     except (ValueError, KeyError, TypeError, RecursionError) as exc:
@@ -400,7 +403,7 @@ def _main(argv: list[str] | None = None) -> int:
             claim_new_run(run_dir)
             ck = None
             if cfg.init_from is not None:  # read again under the lock: the source may be a run being written
-                init = load_checkpoint(args.init_from, robot=cfg.robot, actor=cfg.actor)
+                init = load_checkpoint(args.init_from, actor=cfg.actor)
                 if init["digest"]["sha256"] != cfg.init_from["sha256"]:
                     raise StructPriorError(f"--init-from {args.init_from} changed while this run started; run again")
         remove_leftovers(run_dir)
@@ -438,7 +441,8 @@ def train(trainer: Trainer, cfg: RunConfig, run_dir: Path) -> int:
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="train", description="Train an actor with TD3 on the tracking task.")
     p.add_argument("--robot", default=None, help="registered robot name or path to a serial-arm URDF (default iiwa)")
-    p.add_argument("--actor", choices=list(ACTORS), default=None, help="default gt")
+    p.add_argument("--actor", choices=[*ACTORS, *AGNOSTIC_ACTORS], default=None,
+                   help="default gt; ugt: the robot-agnostic GT (several robots: --robot iiwa,panda,ur5)")  # fmt: skip
     p.add_argument("--preset", choices=list(PRESETS), default=None, help="default quick")
     p.add_argument("--task", choices=list(TASKS), default=None, help="task variant (default: the preset's, paper)")
     p.add_argument("--steps", type=int, help="total environment steps")

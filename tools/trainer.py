@@ -49,11 +49,12 @@ import torch
 from tqdm import tqdm
 
 import robots
-from agents import TD3, ReplayBuffer, TwinCritic, make_actor
+from agents import ACTORS, AGNOSTIC_ACTORS, TD3, ReplayBuffer, TwinCritic, UniversalPolicy, make_actor
 from agents.shac import SHAC
 from agents.policy import ActorPolicy
 from envs.dls import DLSController
 from envs.evaluation import run_episodes, summarize
+from envs.multi import MultiRobotTwinEnv
 from envs.task import observation_layout
 from envs.tracking_env import TrackingEnv
 from envs.vector import make_vector_env
@@ -61,6 +62,7 @@ from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
 from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
+from structprior.universal import RobotTable
 from tools.checkpoint import CHECKPOINT_NAME, check_like, first_line, save_checkpoint
 from tools.common import spec_chain_and_prior
 from tools.config import RunConfig
@@ -158,6 +160,7 @@ class Trainer:
     ):
         self.cfg, self.run_dir = cfg, Path(run_dir)
         self.spec, self.prior, self.eval_env = spec, prior, eval_env  # context for loggers (Rerun)
+        self.other_envs: list = []  # more evaluation envs to close (a several-robot run's)
         self.env, self.agent, self.buffer, self.logger = env, agent, buffer, logger
         self.evaluate_fn, self.reference_fn = evaluate_fn, reference_fn
         self.extra_payload = extra_payload or {}
@@ -251,6 +254,12 @@ class Trainer:
         episodes = self.evaluate_fn(policy)
         self.agent.actor.train()
         row = summary_row(self.step, summarize(r.metrics() for r in episodes))
+        by_robot: dict[str, list] = {}
+        for r in episodes:  # a several-robot run: the mean over all, and each robot's own
+            by_robot.setdefault(getattr(r, "robot", None), []).append(r)
+        if len(by_robot) > 1:
+            for name, eps in by_robot.items():
+                row |= {f"{name}/{k}": v["mean"] for k, v in summarize(e.metrics() for e in eps).items()}
         self._count_eval(time.perf_counter() - t0)
         row["wall_s"], row["train_s"] = self.wall_s(), self.train_s()
         append_jsonl(self.run_dir / "metrics.jsonl", row)
@@ -455,8 +464,9 @@ class Trainer:
 
     def close(self) -> None:
         self.env.close()
-        if self.eval_env is not None:
-            self.eval_env.close()
+        for e in [self.eval_env, *self.other_envs]:
+            if e is not None:
+                e.close()
         if self.logger:
             self.logger.close()
 
@@ -521,22 +531,37 @@ SHAC_LOSSES = ("actor_loss", "critic_loss", "grad_norm", "value", "preact_abs")
 
 
 # --- wiring: the real env, agent and evaluation of a RunConfig ----------------------------------------
-def resolve_spec(cfg: RunConfig, robot_overrides: dict | None = None) -> robots.RobotSpec:
-    """The run's robot: the spec recorded in its config, else resolved from ``cfg.robot`` (+ overrides)."""
+def resolve_specs(cfg: RunConfig, robot_overrides: dict | None = None) -> list[robots.RobotSpec]:
+    """The run's robots (one, or several for a robot-agnostic actor): the specs recorded in its
+    config, else resolved from ``cfg.robot`` (comma-separated names or URDFs, + overrides)."""
     if cfg.robot_spec is not None:
-        return robots.RobotSpec.from_dict(cfg.robot_spec)
-    return robots.resolve(cfg.robot, **(robot_overrides or {}))
+        recorded = cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec]
+        return [robots.RobotSpec.from_dict(d) for d in recorded]
+    names = [r.strip() for r in cfg.robot.split(",")]
+    if "" in names or len(set(names)) < len(names):
+        raise StructPriorError(f"--robot '{cfg.robot}' lists an empty or repeated robot; give distinct names, comma-separated")
+    specs = [robots.resolve(name, **(robot_overrides or {})) for name in names]
+    if len({s.name for s in specs}) < len(specs):
+        raise StructPriorError(f"--robot '{cfg.robot}' names two robots of the same name; give distinct arms")
+    return specs
+
+
+def resolve_spec(cfg: RunConfig, robot_overrides: dict | None = None) -> robots.RobotSpec:
+    """The run's (first) robot."""
+    return resolve_specs(cfg, robot_overrides)[0]
 
 
 def resolve_config(cfg: RunConfig, robot_overrides: dict | None = None) -> RunConfig:
-    """``cfg`` with its robot spec and prior preset fixed (what config.json records)."""
-    spec = resolve_spec(cfg, robot_overrides)
-    return replace(cfg, robot_spec=spec.to_dict(), prior=resolve_prior_preset(cfg, spec))
+    """``cfg`` with its robot spec(s) and prior preset fixed (what config.json records)."""
+    specs = resolve_specs(cfg, robot_overrides)
+    recorded = [s.to_dict() for s in specs] if "," in cfg.robot else specs[0].to_dict()
+    preset = resolve_prior_preset(cfg, specs[0]) if len(specs) == 1 else ("urdf" if cfg.prior == "auto" else cfg.prior)
+    return replace(cfg, robot_spec=recorded, prior=preset)
 
 
 def resolve_prior_preset(cfg: RunConfig, spec: robots.RobotSpec) -> str:
     if cfg.prior == "auto":
-        return "paper" if cfg.preset == "paper" and spec.name == "iiwa" else "urdf"
+        return "paper" if cfg.preset == "paper" and spec.name == "iiwa" and cfg.actor in ACTORS else "urdf"
     return cfg.prior
 
 
@@ -595,6 +620,8 @@ def build_trainer(cfg: RunConfig, run_dir: Path, logger: TrainLogger | None = No
     """The real thing: vector env of ``cfg.sim``, TD3 with ``cfg.actor``, evaluation in PyBullet."""
     if cfg.robot_spec is None or cfg.prior == "auto":
         raise StructPriorError("build_trainer needs a resolved config (robot_spec and prior set; see tools.train)")
+    if cfg.actor in AGNOSTIC_ACTORS:
+        return build_agnostic_trainer(cfg, run_dir, logger)
     spec = robots.RobotSpec.from_dict(cfg.robot_spec)
     _, prior = spec_chain_and_prior(spec, cfg.prior)
     layout = observation_layout(cfg.task, prior.n)
@@ -629,3 +656,48 @@ def build_trainer(cfg: RunConfig, run_dir: Path, logger: TrainLogger | None = No
     if shac:
         return SHACTrainer(cfg, run_dir, env, agent, evaluate_fn, reference_fn, logger, extra, spec, prior, eval_env)
     return Trainer(cfg, run_dir, env, agent, buffer, evaluate_fn, reference_fn, logger, extra, spec, prior, eval_env)
+
+
+def agnostic_parts(cfg: RunConfig) -> tuple[list[robots.RobotSpec], list[StructuralPrior]]:
+    specs = resolve_specs(cfg)
+    return specs, [spec_chain_and_prior(spec, cfg.prior)[1] for spec in specs]
+
+
+def build_agnostic_trainer(cfg: RunConfig, run_dir: Path, logger: TrainLogger | None = None) -> Trainer:
+    """A robot-agnostic actor (method §11) on one or several arms: their twins in one vector env,
+    evaluation on each arm's PyBullet env (mean and per-robot metrics in metrics.jsonl)."""
+    specs, priors = agnostic_parts(cfg)
+    env = MultiRobotTwinEnv(specs, priors, cfg.num_envs, cfg.task, cfg.device)
+    layout, shac = env.layout, cfg.algo == "shac"
+    try:
+        if not shac:
+            check_buffer_fits(cfg, layout.dim, env.n)
+        agent = build_agent(cfg, priors[0], layout, 1.0)
+        buffer = None if shac else ReplayBuffer(layout.dim, env.n, cfg.td3.buffer_size, cfg.device)
+    except BaseException:
+        env.close()
+        raise
+    eval_envs = [TrackingEnv(spec, cfg.task) for spec in specs]
+    tables = [RobotTable(prior, e.layout, e.a_max) for prior, e in zip(priors, eval_envs)]
+
+    def evaluate_fn(policy):
+        episodes = []
+        for spec, e, table in zip(specs, eval_envs, tables):
+            for rec in run_episodes(e, UniversalPolicy(policy.actor, table, policy.device), cfg.eval_episodes):
+                rec.robot = spec.name
+                episodes.append(rec)
+        return episodes
+
+    def reference_fn():
+        per = {}
+        for spec, e in zip(specs, eval_envs):
+            per[spec.name] = summarize(r.metrics() for r in run_episodes(e, DLSController.for_env(e), cfg.eval_episodes))
+        pooled = {k: {"mean": float(np.mean([p[k]["mean"] for p in per.values()])),
+                      "std": float(np.mean([p[k]["std"] for p in per.values()]))} for k in next(iter(per.values()))}  # fmt: skip
+        return {"policy": "dls", "episodes": cfg.eval_episodes, **pooled, "per_robot": per}
+
+    extra = {"prior": priors[0].to_dict(), "layout": layout.to_dict(), "a_max": 1.0}
+    args = (evaluate_fn, reference_fn, logger, extra, specs[0], priors[0], eval_envs[0])
+    trainer = SHACTrainer(cfg, run_dir, env, agent, *args) if shac else Trainer(cfg, run_dir, env, agent, buffer, *args)
+    trainer.other_envs = eval_envs[1:]
+    return trainer

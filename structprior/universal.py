@@ -1,0 +1,97 @@
+"""A robot-agnostic observation: any arm of up to ``MAX_JOINTS`` joints as padded node features
+plus its prior, so one network serves several bodies (method §11).
+
+A robot's own observation (any task layout with the fields of :class:`~structprior.nn.NodeFeatureEncoder`
+and the ``tracking`` extras a_prev, ref_err, phase) becomes, per sample, the concatenation of
+
+| field | size | unit | meaning |
+|---|---|---|---|
+| `nodes` | M·F | – | per joint: the method §3 features x̃_i (11: q, q̇/v_max, Σq/(3N), a_prev/v_max, ρ/ρ_max, ĝ_x, ĝ_y, ref_err/5 cm, t/T) then 5 descriptors: l_i / reach, r_i / 180°, w_i, i / (N−1), 1 if prismatic |
+| `mask` | M | – | 1 for the robot's N joints, 0 for padding |
+| `P` | M·M | – | the prior P (method §2), zero-padded |
+| `A` | M·M | – | the row-normalised chain adjacency A, zero-padded |
+
+with M = ``MAX_JOINTS``. Joint identity comes from the descriptors, never from an index embedding,
+so a joint of an unseen arm is described by what it is. Actions are normalised: a network outputs
+ã ∈ [−1, 1]^M and the robot gets a_i = ã_i · a_max for its first N entries (:meth:`RobotTable.decode`).
+
+:class:`RobotTable` holds one robot's constant part (descriptors, P, A, mask) and converts
+observations (torch, batched, differentiable) and actions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from structprior.errors import StructPriorError
+from structprior.layout import ObsField, ObsLayout
+from structprior.nn import NodeFeatureEncoder
+from structprior.prior import StructuralPrior
+
+MAX_JOINTS = 10  # M: the largest arm one robot-agnostic network serves (an input size limit)
+RAW_DIM = 11  # NodeFeatureEncoder.raw with all three tracking extras
+DESCRIPTOR_DIM = 5
+NODE_DIM = RAW_DIM + DESCRIPTOR_DIM
+NEEDS = ("q", "qd", "p_ee", "goal", "a_prev", "ref_err", "phase")
+
+
+def universal_layout(m: int = MAX_JOINTS) -> ObsLayout:
+    return ObsLayout(
+        (
+            ObsField("nodes", m * NODE_DIM, "-", "per-joint features and descriptors, padded"),
+            ObsField("mask", m, "-", "1 for a real joint, 0 for padding"),
+            ObsField("P", m * m, "-", "prior P, zero-padded"),
+            ObsField("A", m * m, "-", "row-normalised chain adjacency, zero-padded"),
+        )
+    )
+
+
+def joint_descriptors(prior: StructuralPrior) -> np.ndarray:
+    """(N, 5): link length / reach, half range / 180°, node weight w, chain position, prismatic."""
+    n = prior.n
+    reach = float(np.sum(prior.l)) or 1.0
+    pos = np.arange(n) / max(n - 1, 1)
+    prismatic = np.array([t == "prismatic" for t in prior.joint_types], dtype=float)
+    return np.stack([prior.l / reach, prior.r / 180.0, prior.w, pos, prismatic], axis=1)
+
+
+class RobotTable:
+    """One robot's constant padded fields and its observation/action conversions.
+
+    ``RobotTable(prior, layout, a_max)``; ``encode(s)`` (B, D) → (B, D_u); ``decode(ã)`` (B, M) → (B, N)."""
+
+    def __init__(self, prior: StructuralPrior, layout: ObsLayout, a_max: float, m: int = MAX_JOINTS):
+        if prior.n > m:
+            raise StructPriorError(
+                f"this arm has {prior.n} joints; a robot-agnostic policy serves arms of at most {m}"
+            )
+        missing = [f for f in NEEDS if f not in layout]
+        if missing:
+            raise StructPriorError(
+                f"the robot-agnostic observation needs the tracking task's fields (missing {', '.join(missing)}); "
+                "use --task tracking"
+            )
+        self.n, self.m, self.a_max = prior.n, m, float(a_max)
+        self.layout, self.out = layout, universal_layout(m)
+        self.features = NodeFeatureEncoder(prior, layout).requires_grad_(False)  # its .raw only
+        n = prior.n
+        desc = np.zeros((m, DESCRIPTOR_DIM))
+        desc[:n] = joint_descriptors(prior)
+        P, A, mask = np.zeros((m, m)), np.zeros((m, m)), np.zeros(m)
+        P[:n, :n], A[:n, :n], mask[:n] = prior.P, prior.A, 1.0
+        self._desc = torch.tensor(desc, dtype=torch.float32)
+        self._const = torch.tensor(np.concatenate([mask, P.ravel(), A.ravel()]), dtype=torch.float32)
+
+    def encode(self, s: torch.Tensor) -> torch.Tensor:
+        """(B, D) native observations → (B, D_u), differentiable in ``s``."""
+        raw = self.features.raw(s)  # (B, N, 11)
+        b = s.shape[0]
+        pad = s.new_zeros(b, self.m - self.n, RAW_DIM)
+        desc = self._desc.to(s.device, s.dtype).expand(b, -1, -1)
+        nodes = torch.cat([torch.cat([raw, pad], dim=1), desc], dim=-1).reshape(b, -1)
+        return torch.cat([nodes, self._const.to(s.device, s.dtype).expand(b, -1)], dim=-1)
+
+    def decode(self, a: torch.Tensor) -> torch.Tensor:
+        """(B, M) normalised actions → (B, N) joint velocities of this robot."""
+        return a[..., : self.n] * self.a_max
