@@ -133,7 +133,9 @@ def new_config(args) -> RunConfig:
                 setattr(args, flag, value)
     over = {"robot": args.robot, "actor": args.actor, "device": pick_device(args.device or "auto")}
     over["algo"] = args.algo or "td3"
-    over |= {"sim": args.sim or "pybullet", "num_envs": args.num_envs or 1, "compile": args.compile}
+    twin_only = args.algo == "shac" or args.actor in AGNOSTIC_ACTORS  # learners that train in the twin only
+    over |= {"sim": args.sim or ("kinematic" if twin_only else "pybullet"), "num_envs": args.num_envs or 1,
+             "compile": args.compile}
     flags = {
         "seed": "seed",
         "updates_per_step": "updates_per_round",

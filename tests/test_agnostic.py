@@ -1,0 +1,179 @@
+"""The robot-agnostic actor (method §11): padded observation, masks, several arms in one vector env,
+`train --robot a,b --actor ugt`, zero-shot `evaluate --robot`, and every serial arm of
+example-robot-data as a task."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from conftest import one_line_error, urdf_text
+
+import robots
+from agents import NetConfig, make_actor
+from agents.shac import SHAC, SHACConfig
+from envs.kinematic_env import KinematicTrackingVectorEnv
+from envs.multi import MultiRobotTwinEnv
+from envs.task import make_task, observation_layout
+from envs.tracking_env import TrackingEnv
+from robots.auto import resolve
+from structprior.errors import StructPriorError
+from structprior.universal import MAX_JOINTS, NODE_DIM, RobotTable, universal_layout
+from tools.checkpoint import load_checkpoint
+from tools.common import spec_chain_and_prior
+from tools.evaluate import main as evaluate_main
+from tools.train import main as train_main
+
+TRACKING = make_task("tracking")
+
+
+def table(name: str, task=TRACKING) -> RobotTable:
+    spec = robots.get(name)
+    prior = spec_chain_and_prior(spec, "urdf")[1]
+    return RobotTable(prior, observation_layout(task, prior.n), spec.velocity_bound)
+
+
+def test_padded_observation_holds_the_robot_and_nothing_of_the_padding():
+    tab = table("ur5")  # 6 joints of M = 10
+    s = torch.randn(3, tab.layout.dim)
+    u = tab.encode(s)
+    lay = universal_layout()
+    assert u.shape == (3, lay.dim)
+    mask = lay.get(u, "mask")
+    assert torch.equal(mask, torch.tensor([[1.0] * 6 + [0.0] * 4] * 3))
+    nodes = lay.get(u, "nodes").reshape(3, MAX_JOINTS, NODE_DIM)
+    assert torch.count_nonzero(nodes[:, 6:]) == 0
+    P = lay.get(u, "P").reshape(3, MAX_JOINTS, MAX_JOINTS)
+    assert torch.count_nonzero(P[:, 6:]) == 0 and torch.count_nonzero(P[:, :, 6:]) == 0
+    a = torch.rand(3, MAX_JOINTS) * 2 - 1
+    assert torch.allclose(tab.decode(a), a[:, :6] * 1.5)
+
+
+def test_actor_serves_mixed_arms_and_ignores_padding_and_batch_mates():
+    torch.manual_seed(0)
+    actor = make_actor("ugt", None, NetConfig(), 1.0, universal_layout())
+    iiwa, ur5 = table("iiwa"), table("ur5")
+    s7, s6 = torch.randn(4, iiwa.layout.dim), torch.randn(4, ur5.layout.dim)
+    mixed = torch.cat([iiwa.encode(s7), ur5.encode(s6)])
+    with torch.no_grad():
+        a = actor(mixed)
+        alone = actor(ur5.encode(s6))
+    assert a.shape == (8, MAX_JOINTS) and bool((a[:4, 7:] == 0).all()) and bool((a[4:, 6:] == 0).all())
+    assert torch.allclose(a[4:], alone, atol=1e-5)  # a sample's action does not depend on its batch mates
+    junk = ur5.encode(s6).clone()
+    lay = universal_layout()
+    nodes = lay.slice("nodes")
+    pad = junk[:, nodes].reshape(4, MAX_JOINTS, NODE_DIM)
+    pad[:, 6:] = 7.0  # garbage in the padded joints' features
+    junk[:, nodes] = pad.reshape(4, -1)
+    with torch.no_grad():
+        assert torch.allclose(actor(junk), alone, atol=1e-5)
+
+
+def test_too_many_joints_or_the_paper_task_is_one_line(tmp_path):
+    joints = [(f"j{i}", "revolute", f"l{i}", f"l{i + 1}", "0 0 0.1") for i in range(MAX_JOINTS + 1)]
+    urdf = tmp_path / "long.urdf"
+    urdf.write_text(urdf_text(joints))
+    from structprior import build_prior, extract_chain
+
+    prior = build_prior(extract_chain(urdf))
+    with pytest.raises(StructPriorError, match=f"at most {MAX_JOINTS}"):
+        RobotTable(prior, observation_layout(TRACKING, prior.n), 1.0)
+    with pytest.raises(StructPriorError, match="--task tracking"):
+        table("iiwa", make_task("paper"))
+
+
+def test_multi_robot_twin_matches_each_twin_and_is_differentiable():
+    specs = [robots.get(n) for n in ("iiwa", "ur5")]
+    priors = [spec_chain_and_prior(s, "urdf")[1] for s in specs]
+    env = MultiRobotTwinEnv(specs, priors, 5, TRACKING)
+    assert env.sizes == [3, 2]
+    obs, _ = env.reset(seed=4)
+    alone = KinematicTrackingVectorEnv(specs[1], 2, config=TRACKING)
+    o1, _ = alone.reset(seed=4 + 7919)  # robot k's twin is seeded seed + 7919 k
+    assert torch.allclose(obs[3:], env.tables[1].encode(o1))
+    a = torch.zeros(5, MAX_JOINTS, requires_grad=True)
+    _, r, *_ = env.step(a)
+    (g,) = torch.autograd.grad(r.sum(), a)
+    assert torch.isfinite(g).all() and g[:, :6].abs().sum() > 0 and torch.count_nonzero(g[3:, 6:]) == 0
+    env.detach()
+    saved = env.state_dict()
+    b = torch.rand(5, MAX_JOINTS) * 2 - 1
+    after = env.step(b)[0]
+    env.load_state_dict(saved)
+    assert torch.equal(env.step(b)[0], after)
+    with pytest.raises(StructPriorError, match="fewer than the 2 robots"):
+        MultiRobotTwinEnv(specs, priors, 1, TRACKING)
+
+
+def test_shac_learns_through_several_arms_at_once():
+    specs = [robots.get(n) for n in ("panda", "ur5")]
+    env = MultiRobotTwinEnv(specs, [spec_chain_and_prior(s, "urdf")[1] for s in specs], 4, TRACKING)
+    actor = make_actor("ugt", None, NetConfig(d_model=32, ff_dim=32, head_hidden=32, gnn_hidden=16), 1.0, env.layout)
+    agent = SHAC(actor, env.layout.dim, SHACConfig(horizon=4, critic_iterations=1))
+    before = [p.detach().clone() for p in actor.parameters()]
+    env.reset(seed=0)
+    stats = agent.learn(env)
+    assert np.isfinite(stats["actor_loss"]) and stats["env_steps"] == 16
+    assert any(not torch.equal(p, q) for p, q in zip(actor.parameters(), before))
+
+
+def test_train_on_two_arms_then_zero_shot_and_fine_tune_on_a_third(tmp_path, capsys):
+    run = tmp_path / "multi"
+    argv = ["--actor", "ugt", "--robot", "iiwa,ur5", "--algo", "shac", "--task", "tracking", "--num-envs", "4",
+            "--set", "shac.horizon=8", "--steps", "256", "--eval-episodes", "1", "--device", "cpu", "--out", str(run)]
+    assert train_main(argv) == 0
+    row = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
+    assert {"iiwa/success", "ur5/rmse", "success", "rmse"} <= set(row)
+    assert row["success"] == pytest.approx((row["iiwa/success"] + row["ur5/success"]) / 2)
+    ref = json.loads((run / "reference.json").read_text())
+    assert set(ref["per_robot"]) == {"iiwa", "ur5"} and ref["per_robot"]["ur5"]["success"]["mean"] == 1.0
+    assert [s["name"] for s in json.loads((run / "config.json").read_text())["robot_spec"]] == ["iiwa", "ur5"]
+    capsys.readouterr()
+    assert evaluate_main([str(run), "--episodes", "1", "--robot", "ur3"]) == 0
+    out = json.loads((run / "evaluation.json").read_text())
+    assert out["trained_on"] == ["iiwa", "ur5"] and out["robots"]["ur3"]["seen"] is False
+    assert "ugt" in out["robots"]["ur3"]["metrics"] and "zero-shot" in capsys.readouterr().out
+    # fine-tune on the third arm: TD3 in the twin, warm-up over the whole run, so the actor is the source's
+    tuned = tmp_path / "tuned"
+    ft = ["--init-from", str(run), "--robot", "ur3", "--task", "tracking", "--sim", "kinematic", "--steps", "100",
+          "--warmup", "100", "--eval-episodes", "1", "--device", "cpu", "--out", str(tuned)]  # fmt: skip
+    assert train_main(ft) == 0
+    a, b = load_checkpoint(run)["agent"]["actor"], load_checkpoint(tuned)["agent"]["actor"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert json.loads((tuned / "config.json").read_text())["robot_spec"]["name"] == "ur3"
+
+
+@pytest.mark.parametrize(
+    "argv, says",
+    [
+        (["--actor", "gt", "--robot", "iiwa,ur5"], "need a robot-agnostic actor"),
+        (["--actor", "ugt", "--robot", "iiwa", "--sim", "pybullet"], "trains in the twin"),
+        (["--actor", "ugt", "--robot", "iiwa,iiwa", "--sim", "kinematic"], "repeated robot"),
+        (["--actor", "ugt", "--robot", "iiwa", "--sim", "kinematic", "--task", "paper"], "--task tracking"),
+    ],
+)
+def test_bad_agnostic_runs_are_one_line(argv, says, tmp_path, capsys):
+    err = one_line_error(capsys, train_main, [*argv, "--out", str(tmp_path / "r"), "--steps", "64"])
+    assert says in err, err
+
+
+@pytest.mark.parametrize("name", [*robots.names(), *robots.EXAMPLE_ARMS])
+def test_every_example_robot_data_arm_becomes_a_task(name):
+    spec = resolve(name)
+    prior = spec_chain_and_prior(spec, "urdf")[1]
+    assert prior.n >= 5 and np.isfinite(prior.P).all()
+    twin = KinematicTrackingVectorEnv(spec, 2, config=TRACKING)
+    twin.reset(seed=0)
+    twin.step(torch.zeros(2, twin.n))
+    env = TrackingEnv(spec, TRACKING)
+    try:
+        obs, _ = env.reset(seed=1)
+        # twin and PyBullet agree on where the hand is at home (the twin works in the URDF root frame)
+        assert np.allclose(twin.home_ee.numpy(), env.layout.get(obs, "p_ee"), atol=1e-3)
+    finally:
+        env.close()
+    if prior.n <= MAX_JOINTS:
+        RobotTable(prior, observation_layout(TRACKING, prior.n), spec.velocity_bound)
