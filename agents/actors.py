@@ -21,7 +21,7 @@ from agents.config import NetConfig
 from structprior.layout import ObsLayout
 from structprior.nn import NodeFeatureEncoder, StructuralAttentionBias
 from structprior.prior import StructuralPrior
-from structprior.universal import RAW_DIM
+from structprior.universal import W_COLUMN
 
 
 def sinusoidal_encoding(n: int, d: int) -> torch.Tensor:
@@ -278,7 +278,7 @@ class UniversalGTActor(BoundedActor):
         for layer in self.graph_layers:
             h = layer(h, A)
         z = self.w_in(h)
-        w = x[..., RAW_NODE_W] * mask  # the node weight w_i (a descriptor) scales attention outputs
+        w = x[..., W_COLUMN] * mask  # the node weight w_i (a descriptor) scales attention outputs
         maps = []
         for bias, layer in zip(self.attention_biases(P, A, mask), self.layers):
             if return_attention:
@@ -298,7 +298,6 @@ class UniversalGTActor(BoundedActor):
         return u * mask  # padding: u = 0, a = 0
 
 
-RAW_NODE_W = RAW_DIM + 2  # column of w_i in a node's features (structprior.universal: features, then l, r, w)
 
 ACTORS = {cls.kind: cls for cls in (MLPActor, GNNActor, TransformerActor, GTActor)}  # the paper's four
 AGNOSTIC_ACTORS = {UniversalGTActor.kind: UniversalGTActor}  # robot-agnostic (method §11)

@@ -50,36 +50,11 @@ from envs import task as T
 from envs.task import TaskConfig
 from structprior.chain import extract_chain
 from structprior.errors import StructPriorError
-
-
-def kinematic_urdf(path) -> bytes:
-    """The URDF's links and joints only: pytorch-kinematics' parser fails on some ``<transmission>``
-    blocks (PR2's), and transmissions, Gazebo tags and the like carry no kinematics."""
-    from lxml import etree
-
-    from structprior.urdf import check_urdf_xml, read_urdf_bytes
-
-    root = check_urdf_xml(read_urdf_bytes(path), str(path))
-    for el in [el for el in root if el.tag not in ("link", "joint", "material")]:
-        root.remove(el)
-    return etree.tostring(root)
-
-
-def base_pose(spec: robots.RobotSpec, dtype=torch.float64) -> tuple[torch.Tensor, torch.Tensor]:
-    """(R, t) of the chain's base link in the URDF's root frame, every joint between them at 0 (as
-    PyBullet holds them), so the twin's positions are in the root frame as PyBullet's and the
-    spec's target box are; identity when the base is the root."""
-    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-        tree = pk.build_chain_from_urdf(kinematic_urdf(spec.urdf)).to(dtype=dtype)
-        frames = tree.forward_kinematics(torch.zeros(1, len(tree.get_joint_parameter_names()), dtype=dtype))
-    m = frames[spec.base].get_matrix()[0] if spec.base in frames else torch.eye(4, dtype=dtype)
-    return m[:3, :3], m[:3, 3]
+from structprior.torch_kinematics import TorchArm
 
 
 def build_pk_chain(spec: robots.RobotSpec, device, dtype=torch.float32) -> pk.SerialChain:
-    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-        chain = pk.build_serial_chain_from_urdf(kinematic_urdf(spec.urdf), end_link_name=spec.ee, root_link_name=spec.base)
-    return chain.to(dtype=dtype, device=device)
+    return TorchArm(spec.urdf, spec.base, spec.ee, device, dtype).chain
 
 
 class KinematicTrackingVectorEnv(VectorEnv):
@@ -110,13 +85,12 @@ class KinematicTrackingVectorEnv(VectorEnv):
         self.cfg = T.configure(config, overrides)
         chain = extract_chain(s.urdf, ee=s.ee, base=s.base, q=s.home)
         self.n = chain.n
-        self.pk = build_pk_chain(s, self.device, dtype)
-        if list(self.pk.get_joint_parameter_names()) != list(chain.names):
+        self.arm = TorchArm(s.urdf, s.base, s.ee, self.device, dtype)
+        self.pk = self.arm.chain
+        if self.arm.names != list(chain.names):
             raise ValueError(f"pytorch-kinematics joint order differs from the chain's for {s.name}")
         self.ee_frame = int(self.pk.get_frame_indices(s.ee)[0])
         t = dict(device=self.device, dtype=dtype)
-        R, p = base_pose(s)
-        self.base_R, self.base_t = R.to(**t), p.to(**t)
         self.lower, self.upper = torch.tensor(chain.lower, **t), torch.tensor(chain.upper, **t)
         self.home = torch.tensor(s.home, **t)
         self.box_low, self.box_high = torch.tensor(s.target_low, **t), torch.tensor(s.target_high, **t)
@@ -144,7 +118,7 @@ class KinematicTrackingVectorEnv(VectorEnv):
     def fk(self, q: torch.Tensor) -> torch.Tensor:
         """End-effector positions (B, 3) in the URDF root frame: pytorch-kinematics' batched FK (all
         frames, then ours) is in the base frame; ``base_pose`` moves it to the root's."""
-        return self.pk.forward_kinematics_tensor(q)[self.ee_frame, :, :3, 3] @ self.base_R.T + self.base_t
+        return self.arm.fk(q)
 
     def sample_targets(self, k: int) -> torch.Tensor:
         """k reachable targets (``envs.task.sample_targets`` with batched torch FK)."""

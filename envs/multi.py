@@ -41,7 +41,7 @@ class MultiRobotTwinEnv:
         self.sizes = split(num_envs, len(specs))
         self.envs = [KinematicTrackingVectorEnv(s, e, device, config) for s, e in zip(specs, self.sizes)]
         self.names = [s.name for s in specs]
-        self.tables = [RobotTable(p, env.layout, env.a_max) for p, env in zip(priors, self.envs)]
+        self.tables = [RobotTable(p, env.layout, env.a_max, env.arm) for p, env in zip(priors, self.envs)]
         self.num_envs, self.cfg, self.device = num_envs, self.envs[0].cfg, self.envs[0].device
         self.robot_index = torch.repeat_interleave(torch.arange(len(specs)), torch.tensor(self.sizes))
         self.bounds = np.cumsum([0, *self.sizes])

@@ -6,13 +6,16 @@ and the ``tracking`` extras a_prev, ref_err, phase) becomes, per sample, the con
 
 | field | size | unit | meaning |
 |---|---|---|---|
-| `nodes` | M·F | – | per joint: the method §3 features x̃_i (11: q, q̇/v_max, Σq/(3N), a_prev/v_max, ρ/ρ_max, ĝ_x, ĝ_y, ref_err/5 cm, t/T) then 5 descriptors: l_i / reach, r_i / 180°, w_i, i / (N−1), 1 if prismatic |
+| `nodes` | M·F | – | per joint (F = 21): the method §3 features x̃_i (11: q, q̇/v_max, Σq/(3N), a_prev/v_max, ρ/ρ_max, ĝ_x, ĝ_y, ref_err/5 cm, t/T); 5 Jacobian features: j_i = (∂p_ee/∂q_i)/reach (3, root frame), j_i·ref_err/5 cm, j_i·ĝ; 5 descriptors: l_i / reach, r_i / 180°, w_i, i / (N−1), 1 if prismatic |
 | `mask` | M | – | 1 for the robot's N joints, 0 for padding |
 | `P` | M·M | – | the prior P (method §2), zero-padded |
 | `A` | M·M | – | the row-normalised chain adjacency A, zero-padded |
 
 with M = ``MAX_JOINTS``. Joint identity comes from the descriptors, never from an index embedding,
-so a joint of an unseen arm is described by what it is. Actions are normalised: a network outputs
+so a joint of an unseen arm is described by what it is. The Jacobian features say what the joint
+does now: j_i is how the hand moves per unit of q̇_i at the current q (FK of the arm's URDF,
+:class:`~structprior.torch_kinematics.TorchArm`), and its products with the tracking error and the
+goal direction are the transposed-Jacobian terms J^T e of a classical tracker, per joint. Actions are normalised: a network outputs
 ã ∈ [−1, 1]^M and the robot gets a_i = ã_i · a_max for its first N entries (:meth:`RobotTable.decode`).
 
 :class:`RobotTable` holds one robot's constant part (descriptors, P, A, mask) and converts
@@ -28,11 +31,14 @@ from structprior.errors import StructPriorError
 from structprior.layout import ObsField, ObsLayout
 from structprior.nn import NodeFeatureEncoder
 from structprior.prior import StructuralPrior
+from structprior.torch_kinematics import TorchArm
 
 MAX_JOINTS = 10  # M: the largest arm one robot-agnostic network serves (an input size limit)
 RAW_DIM = 11  # NodeFeatureEncoder.raw with all three tracking extras
+JACOBIAN_DIM = 5
 DESCRIPTOR_DIM = 5
-NODE_DIM = RAW_DIM + DESCRIPTOR_DIM
+NODE_DIM = RAW_DIM + JACOBIAN_DIM + DESCRIPTOR_DIM
+W_COLUMN = RAW_DIM + JACOBIAN_DIM + 2  # w_i among a node's features (descriptors: l, r, w, …)
 NEEDS = ("q", "qd", "p_ee", "goal", "a_prev", "ref_err", "phase")
 
 
@@ -59,9 +65,10 @@ def joint_descriptors(prior: StructuralPrior) -> np.ndarray:
 class RobotTable:
     """One robot's constant padded fields and its observation/action conversions.
 
-    ``RobotTable(prior, layout, a_max)``; ``encode(s)`` (B, D) → (B, D_u); ``decode(ã)`` (B, M) → (B, N)."""
+    ``RobotTable(prior, layout, a_max, arm)``; ``encode(s)`` (B, D) → (B, D_u); ``decode(ã)`` (B, M) → (B, N).
+    ``arm`` is the chain's :class:`TorchArm` (its URDF, base and ee)."""
 
-    def __init__(self, prior: StructuralPrior, layout: ObsLayout, a_max: float, m: int = MAX_JOINTS):
+    def __init__(self, prior: StructuralPrior, layout: ObsLayout, a_max: float, arm: TorchArm, m: int = MAX_JOINTS):
         if prior.n > m:
             raise StructPriorError(
                 f"this arm has {prior.n} joints; a robot-agnostic policy serves arms of at most {m}"
@@ -72,7 +79,10 @@ class RobotTable:
                 f"the robot-agnostic observation needs the tracking task's fields (missing {', '.join(missing)}); "
                 "use --task tracking"
             )
-        self.n, self.m, self.a_max = prior.n, m, float(a_max)
+        if arm.names != list(prior.joint_names):
+            raise StructPriorError(f"the arm's joints {arm.names} are not the prior's {list(prior.joint_names)}")
+        self.n, self.m, self.a_max, self.arm = prior.n, m, float(a_max), arm
+        self.reach = float(np.sum(prior.l)) or 1.0
         self.layout, self.out = layout, universal_layout(m)
         self.features = NodeFeatureEncoder(prior, layout).requires_grad_(False)  # its .raw only
         n = prior.n
@@ -86,10 +96,15 @@ class RobotTable:
     def encode(self, s: torch.Tensor) -> torch.Tensor:
         """(B, D) native observations → (B, D_u), differentiable in ``s``."""
         raw = self.features.raw(s)  # (B, N, 11)
-        b = s.shape[0]
-        pad = s.new_zeros(b, self.m - self.n, RAW_DIM)
+        get, b = self.layout.get, s.shape[0]
+        j = self.arm.jacobian(get(s, "q")).transpose(1, 2) / self.reach  # (B, N, 3): j_i per joint
+        v = get(s, "goal") - get(s, "p_ee")
+        g_hat = v / v.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+        e = get(s, "ref_err") / NodeFeatureEncoder.REF_ERR_SCALE
+        jac = torch.cat([j, (j @ e[:, :, None]), (j @ g_hat[:, :, None])], dim=-1)  # (B, N, 5)
+        pad = s.new_zeros(b, self.m - self.n, RAW_DIM + JACOBIAN_DIM)
         desc = self._desc.to(s.device, s.dtype).expand(b, -1, -1)
-        nodes = torch.cat([torch.cat([raw, pad], dim=1), desc], dim=-1).reshape(b, -1)
+        nodes = torch.cat([torch.cat([torch.cat([raw, jac], dim=-1), pad], dim=1), desc], dim=-1).reshape(b, -1)
         return torch.cat([nodes, self._const.to(s.device, s.dtype).expand(b, -1)], dim=-1)
 
     def decode(self, a: torch.Tensor) -> torch.Tensor:

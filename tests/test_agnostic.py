@@ -20,6 +20,7 @@ from envs.task import make_task, observation_layout
 from envs.tracking_env import TrackingEnv
 from robots.auto import resolve
 from structprior.errors import StructPriorError
+from structprior.torch_kinematics import TorchArm
 from structprior.universal import MAX_JOINTS, NODE_DIM, RobotTable, universal_layout
 from tools.checkpoint import load_checkpoint
 from tools.common import spec_chain_and_prior
@@ -32,7 +33,11 @@ TRACKING = make_task("tracking")
 def table(name: str, task=TRACKING) -> RobotTable:
     spec = robots.get(name)
     prior = spec_chain_and_prior(spec, "urdf")[1]
-    return RobotTable(prior, observation_layout(task, prior.n), spec.velocity_bound)
+    return RobotTable(prior, observation_layout(task, prior.n), spec.velocity_bound, arm(spec))
+
+
+def arm(spec) -> TorchArm:
+    return TorchArm(spec.urdf, spec.base, spec.ee)
 
 
 def test_padded_observation_holds_the_robot_and_nothing_of_the_padding():
@@ -80,7 +85,7 @@ def test_too_many_joints_or_the_paper_task_is_one_line(tmp_path):
 
     prior = build_prior(extract_chain(urdf))
     with pytest.raises(StructPriorError, match=f"at most {MAX_JOINTS}"):
-        RobotTable(prior, observation_layout(TRACKING, prior.n), 1.0)
+        RobotTable(prior, observation_layout(TRACKING, prior.n), 1.0, TorchArm(urdf, prior.source["base"], prior.source["ee"]))
     with pytest.raises(StructPriorError, match="--task tracking"):
         table("iiwa", make_task("paper"))
 
@@ -176,4 +181,9 @@ def test_every_example_robot_data_arm_becomes_a_task(name):
     finally:
         env.close()
     if prior.n <= MAX_JOINTS:
-        RobotTable(prior, observation_layout(TRACKING, prior.n), spec.velocity_bound)
+        tab = RobotTable(prior, observation_layout(TRACKING, prior.n), spec.velocity_bound, arm(spec))
+        # its Jacobian is the twin's: a small joint step moves the hand by J dq
+        q = twin.home[None].double()
+        J = tab.arm.jacobian(twin.home[None])[0].double()
+        dq = torch.full_like(q, 1e-3)
+        assert torch.allclose(twin.fk(twin.home[None] + dq.float())[0].double() - twin.home_ee.double(), J @ dq[0], atol=2e-5)

@@ -22,6 +22,7 @@ from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
 from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
+from structprior.torch_kinematics import TorchArm
 from structprior.universal import RobotTable
 from tools.checkpoint import first_line, load_checkpoint, resolve_checkpoint
 from tools.common import run_cli, spec_chain_and_prior
@@ -124,7 +125,8 @@ def evaluate_agnostic(args, policy: ActorPolicy, cfg: RunConfig, ck: dict, path)
         prior = spec_chain_and_prior(spec, cfg.prior)[1]
         env = TrackingEnv(spec, cfg.task)
         try:
-            table = RobotTable(prior, env.layout, env.a_max)  # one line if the arm has too many joints
+            arm = TorchArm(spec.urdf, spec.base, spec.ee)
+            table = RobotTable(prior, env.layout, env.a_max, arm)  # one line if the arm has too many joints
             with torch.no_grad():
                 results = {
                     cfg.actor: evaluate_policy(env, UniversalPolicy(policy.actor, table), args.episodes)[0],

@@ -62,6 +62,7 @@ from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
 from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
+from structprior.torch_kinematics import TorchArm
 from structprior.universal import RobotTable
 from tools.checkpoint import CHECKPOINT_NAME, check_like, first_line, save_checkpoint
 from tools.common import spec_chain_and_prior
@@ -678,7 +679,8 @@ def build_agnostic_trainer(cfg: RunConfig, run_dir: Path, logger: TrainLogger | 
         env.close()
         raise
     eval_envs = [TrackingEnv(spec, cfg.task) for spec in specs]
-    tables = [RobotTable(prior, e.layout, e.a_max) for prior, e in zip(priors, eval_envs)]
+    tables = [RobotTable(prior, e.layout, e.a_max, TorchArm(spec.urdf, spec.base, spec.ee))
+              for prior, e, spec in zip(priors, eval_envs, specs)]  # fmt: skip
 
     def evaluate_fn(policy):
         episodes = []
