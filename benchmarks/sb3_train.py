@@ -8,7 +8,7 @@ exploration noise of SB3's own TD3 example, σ = 0.1·a_max (SB3's default is no
 PyBullet (SB3 steps one env) and, every ``--eval-every`` steps, evaluates the deterministic policy
 on our held-out targets with our metrics. DIR gets ``config.json``, ``reference.json`` (DLS on
 the same targets) and ``metrics.jsonl`` rows like ``train``'s (``wall_s`` = wall-clock since the
-start, evaluations included, as in ``train``), so ``tools.plot`` draws both side by side.
+start, evaluations included, as in ``train``; ``train_s`` the same without them), so ``tools.plot`` draws both side by side.
 Needs the ``bench`` extra: ``.venv/bin/pip install -e ".[bench]"``.
 """
 
@@ -64,12 +64,16 @@ def main() -> None:
     noise = NormalActionNoise(np.zeros(env.n), 0.1 * env.a_max * np.ones(env.n))
     model = TD3("MlpPolicy", env, action_noise=noise, seed=args.seed, device="cpu", verbose=0)
     t0 = time.perf_counter()
+    eval_s = [0.0]  # evaluation seconds so far: train_s = wall_s − this, as `train` writes it
 
     class Evaluate(BaseCallback):
         def _on_step(self) -> bool:
             if self.num_timesteps % args.eval_every == 0:
+                t_eval = time.perf_counter()
                 summary, _ = evaluate_policy(eval_env, SB3Policy(self.model), args.eval_episodes)
-                row = summary_row(self.num_timesteps, summary) | {"wall_s": time.perf_counter() - t0}
+                eval_s[0] += time.perf_counter() - t_eval
+                wall = time.perf_counter() - t0
+                row = summary_row(self.num_timesteps, summary) | {"wall_s": wall, "train_s": wall - eval_s[0]}
                 with (args.out / "metrics.jsonl").open("a") as fh:
                     fh.write(json.dumps(row) + "\n")
                 print(
