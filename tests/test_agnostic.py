@@ -187,3 +187,13 @@ def test_every_example_robot_data_arm_becomes_a_task(name):
         J = tab.arm.jacobian(twin.home[None])[0].double()
         dq = torch.full_like(q, 1e-3)
         assert torch.allclose(twin.fk(twin.home[None] + dq.float())[0].double() - twin.home_ee.double(), J @ dq[0], atol=2e-5)
+
+
+def test_td3_trains_the_agnostic_actor_on_two_arms(tmp_path):
+    run = tmp_path / "td3"
+    argv = ["--actor", "ugt", "--robot", "iiwa,ur5", "--task", "tracking", "--steps", "300", "--warmup", "100",
+            "--batch-size", "16", "--num-envs", "4", "--eval-episodes", "1", "--device", "cpu", "--out", str(run)]
+    assert train_main(argv) == 0
+    ck = load_checkpoint(run)
+    assert ck["buffer"]["a"].shape[1] == MAX_JOINTS and ck["agent"]["critic_updates"] > 0
+    assert "ur5/rmse" in json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])

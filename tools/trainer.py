@@ -607,13 +607,15 @@ def check_buffer_fits(cfg: RunConfig, state_dim: int, action_dim: int) -> None:
         )
 
 
-def build_agent(cfg: RunConfig, prior: StructuralPrior, layout: ObsLayout, a_max: float) -> TD3 | SHAC:
-    """The run's learner: TD3 (actor + twin critics) or SHAC (actor + its value critic)."""
+def build_agent(cfg: RunConfig, prior: StructuralPrior, layout: ObsLayout, a_max: float,
+                action_dim: int | None = None) -> TD3 | SHAC:  # fmt: skip
+    """The run's learner: TD3 (actor + twin critics) or SHAC (actor + its value critic); actions
+    have ``action_dim`` entries (default the prior's N; the robot-agnostic actor's: MAX_JOINTS)."""
     torch.manual_seed(cfg.seed)
     actor = make_actor(cfg.actor, prior, cfg.net, a_max, layout)
     if cfg.algo == "shac":
         return SHAC(actor, layout.dim, cfg.shac, cfg.device, seed=cfg.seed)
-    critic = TwinCritic(layout.dim, prior.n, cfg.net.critic_hidden)
+    critic = TwinCritic(layout.dim, action_dim or prior.n, cfg.net.critic_hidden)
     return TD3(actor, critic, a_max, cfg.td3, cfg.device)
 
 
@@ -673,7 +675,7 @@ def build_agnostic_trainer(cfg: RunConfig, run_dir: Path, logger: TrainLogger | 
     try:
         if not shac:
             check_buffer_fits(cfg, layout.dim, env.n)
-        agent = build_agent(cfg, priors[0], layout, 1.0)
+        agent = build_agent(cfg, priors[0], layout, 1.0, env.n)
         buffer = None if shac else ReplayBuffer(layout.dim, env.n, cfg.td3.buffer_size, cfg.device)
     except BaseException:
         env.close()
