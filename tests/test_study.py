@@ -93,13 +93,6 @@ def test_study_runs_aggregates_and_resumes_exactly(tmp_path):
     while not first.exists() and p.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
     p.send_signal(signal.SIGINT)
-    # the driver acknowledges a Ctrl-C by writing the stop file; one CI run lost the signal (the
-    # study ran on to the end), so a signal that got no acknowledgement in 5 s is sent once more
-    ack = time.monotonic() + 5
-    while not (b / ".stop").exists() and p.poll() is None and time.monotonic() < ack:
-        time.sleep(0.05)
-    if not (b / ".stop").exists() and p.poll() is None:
-        p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=120)
     assert p.returncode == 130, err[-2000:]
     assert "interrupted" in err and "Traceback" not in err

@@ -661,6 +661,9 @@ def _run_on_ray(study_dir, todo, status, errors, timing, workers, address, cpus_
     ctx = {"study_dir": str(study_dir.absolute()), "session": session, "threads": threads}
     interrupted = False
     old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+    # Ctrl-C must reach the loop below even when this process inherited SIGINT ignored (a command
+    # started in the background by a non-interactive shell: Python then keeps it ignored)
+    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         with ray_session(address, workers, cpus_per_trial, gpus_per_trial) as (ray, init_s):
             timing |= {"ray_init_s": init_s, "session": session, "workers": workers, "address": address}
@@ -716,6 +719,7 @@ def _run_on_ray(study_dir, todo, status, errors, timing, workers, address, cpus_
                        "trial_cpu_s": sum(v.get("cpu_s") or 0 for v in timing["trials"].values())}  # fmt: skip
     finally:
         signal.signal(signal.SIGTERM, old_term)
+        signal.signal(signal.SIGINT, old_int)
     return interrupted
 
 
