@@ -132,6 +132,23 @@ class EncoderLayer(nn.Module):
         return torch.softmax(logits if bias is None else logits + bias, dim=-1)
 
 
+class FusedGraphTransformer(BoundedActor):
+    """What GT and the robot-agnostic GT share: the gated fusion of the graph stage's features h
+    (through ``local``) with the Transformer's output x (through ``norm``),
+    β_i = σ(W_c [g_i ‖ t_i] + b_c), f_i = LN(β_i g_i + (1 − β_i) t_i) (method §4)."""
+
+    def init_fusion(self, d_graph: int, d: int) -> None:
+        self.norm = nn.LayerNorm(d)
+        self.local = nn.Linear(d_graph, d)  # g_i = Linear(h_i)
+        self.gate = nn.Linear(2 * d, d)
+        self.fuse_norm = nn.LayerNorm(d)
+
+    def fuse(self, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        t, g = self.norm(x), self.local(h)
+        beta = torch.sigmoid(self.gate(torch.cat([g, t], dim=-1)))
+        return self.fuse_norm(beta * g + (1 - beta) * t)
+
+
 class MLPActor(BoundedActor):
     kind = "mlp"
 
@@ -181,7 +198,7 @@ class TransformerActor(BoundedActor):
         return self.head(self.norm(x))
 
 
-class GTActor(BoundedActor):
+class GTActor(FusedGraphTransformer):
     """GT-TD3's actor (method §4): GNN stage, structurally biased Transformer, gated fusion."""
 
     kind = "gt"
@@ -196,10 +213,7 @@ class GTActor(BoundedActor):
         self.register_buffer("w", torch.tensor(prior.w.copy(), dtype=torch.float32))
         self.biases = nn.ModuleList(StructuralAttentionBias(prior, net.heads) for _ in range(net.layers))
         self.layers = nn.ModuleList(EncoderLayer(d, net.heads, net.ff_dim) for _ in range(net.layers))
-        self.norm = nn.LayerNorm(d)
-        self.local = nn.Linear(net.gnn_hidden, d)  # g_i = Linear(h_i)
-        self.gate = nn.Linear(2 * d, d)  # β_i = σ(W_c [g_i ‖ t_i] + b_c)
-        self.fuse_norm = nn.LayerNorm(d)
+        self.init_fusion(net.gnn_hidden, d)
         self.head = ReadoutHead(d, net.head_hidden, prior.n)
         self.a_max = a_max
 
@@ -212,10 +226,7 @@ class GTActor(BoundedActor):
             if return_attention:
                 maps.append(layer.attention_map(x, b))
             x = layer(x, b, self.w)
-        t = self.norm(x)
-        g = self.local(h)
-        beta = torch.sigmoid(self.gate(torch.cat([g, t], dim=-1)))
-        f = self.fuse_norm(beta * g + (1 - beta) * t)
+        f = self.fuse(h, x)
         return (f, maps) if return_attention else f
 
     def preact(self, s: torch.Tensor) -> torch.Tensor:
@@ -226,7 +237,7 @@ class GTActor(BoundedActor):
         return torch.stack([b() for b in self.biases])
 
 
-class UniversalGTActor(BoundedActor):
+class UniversalGTActor(FusedGraphTransformer):
     """The robot-agnostic GT (method §11): one network for any arm of up to M joints.
 
     It reads the padded observation of ``structprior.universal`` (node features with per-joint
@@ -254,10 +265,7 @@ class UniversalGTActor(BoundedActor):
         self.alpha = nn.Parameter(torch.ones(net.layers, net.heads))  # α_h: scale of P, init 1 as GT's
         self.beta = nn.Parameter(torch.zeros(net.layers, net.heads))  # β_h: scale of A
         self.layers = nn.ModuleList(EncoderLayer(d, net.heads, net.ff_dim) for _ in range(net.layers))
-        self.norm = nn.LayerNorm(d)
-        self.local = nn.Linear(dg, d)
-        self.gate = nn.Linear(2 * d, d)
-        self.fuse_norm = nn.LayerNorm(d)
+        self.init_fusion(dg, d)
         self.head = nn.Sequential(nn.Linear(2 * d, net.head_hidden), nn.ELU(), nn.Linear(net.head_hidden, 1))
         self.a_max = 1.0
 
@@ -284,10 +292,7 @@ class UniversalGTActor(BoundedActor):
             if return_attention:
                 maps.append(layer.attention_map(z, bias))
             z = layer(z, bias, w)
-        t = self.norm(z)
-        g = self.local(h)
-        beta = torch.sigmoid(self.gate(torch.cat([g, t], dim=-1)))
-        f = self.fuse_norm(beta * g + (1 - beta) * t)
+        f = self.fuse(h, z)
         return (f, maps) if return_attention else f
 
     def preact(self, s: torch.Tensor) -> torch.Tensor:

@@ -41,6 +41,26 @@ def final_actor(run: Path) -> dict:
     return load_checkpoint(run)["agent"]["actor"]
 
 
+def kill_and_resume(tmp_path: Path, common: list[str], kill_after: int, total: int) -> tuple[Path, Path]:
+    """Train ``common`` to the end in ref/; train it again in killed/, SIGKILL it once a checkpoint
+    of step ≥ ``kill_after`` is on disk, then ``--resume`` it to the end. Returns (ref, killed)."""
+    ref, killed = tmp_path / "ref", tmp_path / "killed"
+    p = train_proc("--out", str(ref), *common)
+    assert p.wait(timeout=300) == 0, p.stderr.read()[-2000:]
+    p = train_proc("--out", str(killed), *common)
+    t0 = time.time()
+    while time.time() - t0 < 300:
+        if (killed / "checkpoint.pt").exists() and load_checkpoint(killed)["step"] >= kill_after:
+            break
+        time.sleep(0.02)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert kill_after <= load_checkpoint(killed)["step"] < total  # killed mid-run, not after the end
+    p = train_proc("--resume", str(killed))
+    assert p.wait(timeout=300) == 0, p.stderr.read()[-2000:]
+    return ref, killed
+
+
 def test_tiny_gt_run_writes_metrics_checkpoint_and_evaluates(tmp_path, capsys):
     run = tmp_path / "gt"
     args = ["--steps", "600", "--warmup", "200", "--batch-size", "32", "--eval-every", "600", "--eval-episodes", "2"]
@@ -61,23 +81,8 @@ def test_tiny_gt_run_writes_metrics_checkpoint_and_evaluates(tmp_path, capsys):
 
 
 def test_killed_run_resumes_to_identical_weights(tmp_path):
-    ref, killed = tmp_path / "ref", tmp_path / "killed"
     common = ["--actor", "mlp", "--checkpoint-every", "400", *TINY]
-    p = train_proc("--out", str(ref), *common)
-    assert p.wait(timeout=300) == 0, p.stderr.read()[-2000:]
-    p = train_proc("--out", str(killed), *common)
-    t0 = time.time()
-    while time.time() - t0 < 300:
-        ck = killed / "checkpoint.pt"
-        if ck.exists() and load_checkpoint(killed)["step"] >= 400:
-            break
-        time.sleep(0.02)
-    p.send_signal(signal.SIGKILL)
-    p.wait()
-    step_at_kill = load_checkpoint(killed)["step"]
-    assert 400 <= step_at_kill < 1200
-    p = train_proc("--resume", str(killed))
-    assert p.wait(timeout=300) == 0, p.stderr.read()[-2000:]
+    ref, killed = kill_and_resume(tmp_path, common, kill_after=400, total=1200)
     a, b = final_actor(ref), final_actor(killed)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     rows = [json.loads(x)["step"] for x in (killed / "metrics.jsonl").read_text().splitlines()]
@@ -182,20 +187,7 @@ def test_kinematic_training_resumes_exactly_and_evaluates_in_pybullet(tmp_path):
         "--checkpoint-every",
         "1600",
     ]
-    ref, killed = tmp_path / "ref", tmp_path / "killed"
-    p = train_proc("--out", str(ref), *common)
-    assert p.wait(timeout=300) == 0, p.stderr.read()[-2000:]
-    p = train_proc("--out", str(killed), *common)
-    t0 = time.time()
-    while time.time() - t0 < 300:
-        if (killed / "checkpoint.pt").exists() and load_checkpoint(killed)["step"] >= 1600:
-            break
-        time.sleep(0.02)
-    p.send_signal(signal.SIGKILL)
-    p.wait()
-    assert 1600 <= load_checkpoint(killed)["step"] < 4800
-    p = train_proc("--resume", str(killed))
-    assert p.wait(timeout=300) == 0, p.stderr.read()[-2000:]
+    ref, killed = kill_and_resume(tmp_path, common, kill_after=1600, total=4800)
     a, b = final_actor(ref), final_actor(killed)
     assert all(torch.equal(a[k], b[k]) for k in a)
     rows = [json.loads(x) for x in (ref / "metrics.jsonl").read_text().splitlines()]

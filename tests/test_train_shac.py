@@ -4,13 +4,11 @@ resume after a kill, evaluation in PyBullet, Rerun, fine-tuning a SHAC actor wit
 from __future__ import annotations
 
 import json
-import signal
-import time
 
 import pytest
 import torch
 from conftest import one_line_error
-from test_train_cli import final_actor, train_proc
+from test_train_cli import final_actor, kill_and_resume
 
 from tools.checkpoint import load_checkpoint
 from tools.evaluate import main as evaluate_main
@@ -47,20 +45,7 @@ def test_shac_run_logs_checkpoints_and_evaluates_in_pybullet(tmp_path, capsys):
 
 def test_killed_shac_run_resumes_to_identical_weights(tmp_path):
     common = ["--actor", "mlp", *SHAC, "--steps", "3072", "--eval-every", "1024", "--checkpoint-every", "512"]
-    ref, killed = tmp_path / "ref", tmp_path / "killed"
-    p = train_proc("--out", str(ref), *common)
-    assert p.wait(timeout=300) == 0, p.stderr.read()[-2000:]
-    p = train_proc("--out", str(killed), *common)
-    t0 = time.time()
-    while time.time() - t0 < 300:
-        if (killed / "checkpoint.pt").exists() and load_checkpoint(killed)["step"] >= 512:
-            break
-        time.sleep(0.02)
-    p.send_signal(signal.SIGKILL)
-    p.wait()
-    assert 512 <= load_checkpoint(killed)["step"] < 3072
-    p = train_proc("--resume", str(killed))
-    assert p.wait(timeout=300) == 0, p.stderr.read()[-2000:]
+    ref, killed = kill_and_resume(tmp_path, common, kill_after=512, total=3072)
     a, b = load_checkpoint(ref)["agent"], load_checkpoint(killed)["agent"]
     for net in ("actor", "critic", "critic_target"):
         assert all(torch.equal(a[net][k], b[net][k]) for k in a[net]), net

@@ -415,36 +415,54 @@ class Trainer:
             self.stop_requested = True
         return self.step >= next_ckpt or self.step >= self.cfg.td3.total_steps or self.stop_requested
 
+    # hooks of the loop: a learner other than TD3 (SHACTrainer) overrides these four
+    bar_prefix = ""
+
+    def start_episodes(self) -> None:
+        """The run's first reset (a resumed run continues where its checkpoint left off)."""
+        if self.step == 0 and self.obs is None and self.episode == 0:
+            self._reset(seed=train_seed(self.cfg.seed))
+
+    def iteration(self) -> None:
+        """One vector step: collect and update. When every env's episode has just ended, or a
+        PyBullet run reached its total (its episodes end there: a longer run starts new ones),
+        the episodes restart at the next iteration (``obs = None``)."""
+        if self.obs is None:
+            self._reset()
+        before = self.step
+        self.collect_step()
+        self.update(before)
+        if bool(self.autoreset.all()) or (self.step >= self.cfg.td3.total_steps and not self.env.checkpoint_anytime):
+            self.obs = None
+
+    def checkpointable(self) -> bool:
+        """PyBullet's state is saved between episodes only; the twin's at any step."""
+        return self.obs is None or self.env.checkpoint_anytime
+
     def train(self) -> None:
         cfg, total = self.cfg, self.cfg.td3.total_steps
         self.write_reference()
         if self.logger:
             self.logger.start(self)
-        if self.step == 0 and self.obs is None and self.episode == 0:
-            self._reset(seed=train_seed(cfg.seed))
+        self.start_episodes()
         if self.step >= total:
             return
         next_ckpt = (self.step // cfg.checkpoint_every + 1) * cfg.checkpoint_every
         # disable=None: no bar when stderr is not a terminal (logs, tests), so errors stay one line
-        desc = f"{cfg.actor}/{Path(cfg.robot).stem}"
+        desc = f"{self.bar_prefix}{cfg.actor}/{Path(cfg.robot).stem}"
         self.bar = tqdm(total=total, initial=self.step, desc=desc, unit="step", disable=None)
         self.bar_start = self.step
         with self.bar:
             while True:
-                if self.obs is None:  # every episode ended at the last boundary: start the next ones
-                    self._reset()
                 before = self.step
-                self.collect_step()
-                self.update(before)
-                if self.step // cfg.eval_every > before // cfg.eval_every:
+                self.iteration()
+                # the evaluation at the total comes with the last checkpoint, below
+                if self.step // cfg.eval_every > before // cfg.eval_every and self.step < total:
                     self.evaluate()
                     self.bar.set_postfix(self.last_eval, refresh=False)
-                self.bar.update(self.step - before)
+                self.bar.update(min(self.step, total) - min(before, total))
                 self.progress_line(before)
-                at_boundary = bool(self.autoreset.all())
-                if at_boundary or (self.step >= total and not self.env.checkpoint_anytime):
-                    self.obs = None  # the end cuts PyBullet episodes short: a longer run starts new ones
-                if (self.obs is None or self.env.checkpoint_anytime) and self.checkpoint_due(next_ckpt):
+                if self.checkpointable() and self.checkpoint_due(next_ckpt):
                     if (self.step >= total or self.out_of_time()) and not self.evaluated_at(self.step):
                         self.evaluate()
                     self.save()
@@ -483,8 +501,14 @@ class SHACTrainer(Trainer):
         super().__init__(cfg, run_dir, env, agent, None, evaluate_fn, reference_fn, logger, extra_payload,
                          spec, prior, eval_env)  # fmt: skip
 
-    def window(self) -> None:
-        """One SHAC iteration; its finished episodes go to episodes.jsonl as TD3's do."""
+    bar_prefix = "shac "
+
+    def start_episodes(self) -> None:
+        if self.step == 0 and self.agent.windows == 0:  # the one reset: SHAC continues the episodes itself
+            self.env.reset(seed=train_seed(self.cfg.seed))
+
+    def iteration(self) -> None:
+        """One SHAC window; its finished episodes go to episodes.jsonl as TD3's do."""
         progress = min(self.step / self.cfg.td3.total_steps, 1.0)  # the learning-rate decay's clock
         stats = self.agent.learn(self.env, progress=progress)
         self.step += stats["env_steps"]
@@ -497,35 +521,8 @@ class SHACTrainer(Trainer):
             if self.logger:
                 self.logger.scalars(self.step, row)
 
-    def train(self) -> None:
-        cfg, total = self.cfg, self.cfg.td3.total_steps
-        self.write_reference()
-        if self.logger:
-            self.logger.start(self)
-        if self.step == 0 and self.agent.windows == 0:  # the one reset: SHAC continues the episodes itself
-            self.env.reset(seed=train_seed(cfg.seed))
-        if self.step >= total:
-            return
-        next_ckpt = (self.step // cfg.checkpoint_every + 1) * cfg.checkpoint_every
-        desc = f"shac {cfg.actor}/{Path(cfg.robot).stem}"
-        self.bar = tqdm(total=total, initial=self.step, desc=desc, unit="step", disable=None)
-        self.bar_start = self.step
-        with self.bar:
-            while True:
-                before = self.step
-                self.window()
-                if self.step // cfg.eval_every > before // cfg.eval_every and self.step < total:
-                    self.evaluate()
-                    self.bar.set_postfix(self.last_eval, refresh=False)
-                self.bar.update(min(self.step, total) - min(before, total))
-                self.progress_line(before)
-                if self.checkpoint_due(next_ckpt):
-                    if (self.step >= total or self.out_of_time()) and not self.evaluated_at(self.step):
-                        self.evaluate()
-                    self.save()
-                    next_ckpt = (self.step // cfg.checkpoint_every + 1) * cfg.checkpoint_every
-                    if self.step >= total or self.stop_requested:
-                        return
+    def checkpointable(self) -> bool:
+        return True  # every window boundary
 
 
 SHAC_LOSSES = ("actor_loss", "critic_loss", "grad_norm", "value", "preact_abs")
