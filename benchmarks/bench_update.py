@@ -6,8 +6,10 @@ Each figure is the median over ``repeats`` timings of ``iters`` updates on a ran
 critic update includes the TD3 target: target actor forward and target critics). The actor
 update's floating-point work is counted with ``torch.utils.flop_counter`` (matmuls, convolutions
 and attention: the kernels that carry the FLOPs) and divided by its time; "peak" is a large fp32
-matmul timed in the same process with the same thread count, so "% peak" is what fraction of the
-machine's matmul rate the update reaches.
+matmul timed in the same process with the same thread count. A VM core's speed drifts by ±20 %
+within a minute (neighbours on the host), so the peak is timed again right before each timing of
+the actor update, and "% peak" is the median over the ``repeats`` rounds of (update GFLOP/s) /
+(that round's peak GFLOP/s): a ratio measured side by side.
 """
 
 from __future__ import annotations
@@ -41,11 +43,25 @@ def timed(fn, iters: int, repeats: int, device: str) -> float:
     return statistics.median(out)
 
 
-def matmul_peak(device: str, n: int = 2048, iters: int = 10) -> float:
-    """GFLOP/s of an n×n fp32 matmul (2n³ FLOPs), median of 5 timings."""
+def matmul_peak(device: str, n: int = 2048, iters: int = 10, repeats: int = 5) -> float:
+    """GFLOP/s of an n×n fp32 matmul (2n³ FLOPs), median of ``repeats`` timings."""
     a, b = torch.randn(n, n, device=device), torch.randn(n, n, device=device)
-    ms = timed(lambda: a @ b, iters, 5, device)
+    ms = timed(lambda: a @ b, iters, repeats, device)
     return 2 * n**3 / (ms / 1000) / 1e9
+
+
+def side_by_side(update, gflop: float, iters: int, repeats: int, device: str) -> tuple[float, float, float]:
+    """(median ms per update, median GFLOP/s, median fraction of peak): each of ``repeats``
+    rounds times a 2048² matmul (3 products) and then ``iters`` updates."""
+    ms, rates, fractions = [], [], []
+    update()  # warm-up
+    for _ in range(repeats):
+        peak = matmul_peak(device, iters=3, repeats=1)
+        t = timed(update, iters, 1, device)
+        ms.append(t)
+        rates.append(gflop / (t / 1000))
+        fractions.append(rates[-1] / peak)
+    return statistics.median(ms), statistics.median(rates), statistics.median(fractions)
 
 
 def actor_update_flops(agent: TD3, s: torch.Tensor) -> float:
@@ -59,7 +75,7 @@ def actor_update_flops(agent: TD3, s: torch.Tensor) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--batch", type=int, default=512)
-    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--iters", type=int, default=10)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--robot", default="iiwa")
@@ -75,7 +91,8 @@ def main() -> None:
         layout = observation_layout(TaskConfig(), n)
         print(f"robot {args.robot} (N = {n}), batch {b}, device {dev}, torch threads {torch.get_num_threads()}")
         peak = matmul_peak(dev)
-        print(f"fp32 matmul peak (2048², this process): {peak:.0f} GFLOP/s")
+        print(f"fp32 matmul peak (2048², this process, at the start): {peak:.0f} GFLOP/s; "
+              "% peak = median over rounds of the update's rate / the peak timed just before it")
         head = f"{'actor':<12}{'actor params':>14}{'critic ms':>11}{'actor ms':>10}"
         head += f"{'actor GFLOP':>13}{'GFLOP/s':>9}{'% peak':>8}"
         if args.compile:
@@ -93,12 +110,12 @@ def main() -> None:
                 torch.zeros(b, device=dev),
             )
             critic_ms = timed(lambda ag=agent, bt=batch: ag.update_critic(bt), args.iters, args.repeats, dev)
-            actor_ms = timed(lambda ag=agent, bt=batch: ag.update_actor(bt[0]), args.iters, args.repeats, dev)
             params = sum(p.numel() for p in agent.actor.parameters())
             gflop = actor_update_flops(agent, batch[0]) / 1e9
-            rate = gflop / (actor_ms / 1000)
+            update = lambda ag=agent, bt=batch: ag.update_actor(bt[0])  # noqa: E731
+            actor_ms, rate, fraction = side_by_side(update, gflop, args.iters, args.repeats, dev)
             line = f"{kind:<12}{params:>14,}{critic_ms:>11.1f}{actor_ms:>10.1f}"
-            line += f"{gflop:>13.3f}{rate:>9.1f}{100 * rate / peak:>7.0f}%"
+            line += f"{gflop:>13.3f}{rate:>9.1f}{100 * fraction:>7.0f}%"
             if args.compile:
                 t0 = time.perf_counter()
                 agent.compile()
