@@ -4,9 +4,6 @@ their prior, and an observation field added in one place reaches every consumer.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -26,7 +23,6 @@ from structprior import build_prior, extract_chain
 from tools.evaluate import main as evaluate_main
 from tools.train import main as train_main
 
-ROOT = Path(__file__).resolve().parents[1]
 XARM = robots.example_robot_data_share() / "example-robot-data/robots/xarm_description/urdf/xarm7.urdf"
 TINY = ["--device", "cpu", "--steps", "400", "--warmup", "200", "--batch-size", "32", "--eval-episodes", "1"]
 
@@ -63,8 +59,7 @@ def test_urdf_that_cannot_become_a_task_is_one_line(tmp_path, capsys, write_urdf
 def test_presets_choose_their_prior(tmp_path):
     def prior_of(*args):
         out = tmp_path / "_".join(args)
-        cmd = [sys.executable, "-m", "tools.train", *args, "--out", str(out), *TINY, "--steps", "200"]
-        subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
+        assert train_main([*args, "--out", str(out), *TINY, "--steps", "200"]) == 0
         return json.loads((out / "config.json").read_text())["prior"], json.loads((out / "prior.json").read_text())
 
     (paper, p_json), (quick, q_json) = prior_of("--preset", "paper", "--actor", "mlp"), prior_of("--actor", "mlp")

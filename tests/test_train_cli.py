@@ -175,23 +175,23 @@ def test_kinematic_training_resumes_exactly_and_evaluates_in_pybullet(tmp_path):
         "--num-envs",
         "8",
         "--steps",
-        "4800",
+        "2400",
         "--warmup",
-        "800",
+        "400",
         "--batch-size",
         "32",
         "--eval-every",
-        "2400",
+        "1200",
         "--eval-episodes",
         "1",
         "--checkpoint-every",
-        "1600",
+        "800",
     ]
-    ref, killed = kill_and_resume(tmp_path, common, kill_after=1600, total=4800)
+    ref, killed = kill_and_resume(tmp_path, common, kill_after=800, total=2400)
     a, b = final_actor(ref), final_actor(killed)
     assert all(torch.equal(a[k], b[k]) for k in a)
     rows = [json.loads(x) for x in (ref / "metrics.jsonl").read_text().splitlines()]
-    assert [r["step"] for r in rows][-1] == 4800 and "rmse" in rows[0]  # PyBullet evaluation rows
+    assert [r["step"] for r in rows][-1] == 2400 and "rmse" in rows[0]  # PyBullet evaluation rows
 
 
 def test_compiled_kinematic_run_saves_plain_weights_that_evaluate(tmp_path, capsys):

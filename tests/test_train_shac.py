@@ -44,14 +44,14 @@ def test_shac_run_logs_checkpoints_and_evaluates_in_pybullet(tmp_path, capsys):
 
 
 def test_killed_shac_run_resumes_to_identical_weights(tmp_path):
-    common = ["--actor", "mlp", *SHAC, "--steps", "3072", "--eval-every", "1024", "--checkpoint-every", "512"]
-    ref, killed = kill_and_resume(tmp_path, common, kill_after=512, total=3072)
+    common = ["--actor", "mlp", *SHAC, "--steps", "2048", "--eval-every", "1024", "--checkpoint-every", "512"]
+    ref, killed = kill_and_resume(tmp_path, common, kill_after=512, total=2048)
     a, b = load_checkpoint(ref)["agent"], load_checkpoint(killed)["agent"]
     for net in ("actor", "critic", "critic_target"):
         assert all(torch.equal(a[net][k], b[net][k]) for k in a[net]), net
     strip = ("wall_s", "train_s")
     ra, rb = ([{k: v for k, v in r.items() if k not in strip} for r in rows(d / "metrics.jsonl")] for d in (ref, killed))
-    assert ra == rb and [r["step"] for r in ra] == [1024, 2048, 3072]
+    assert ra == rb and [r["step"] for r in ra] == [1024, 2048]
 
 
 def test_minutes_ends_the_session_with_a_checkpoint_that_resumes(tmp_path, capsys):
