@@ -19,6 +19,7 @@ from envs.multi import MultiRobotTwinEnv
 from envs.task import make_task, observation_layout
 from envs.tracking_env import TrackingEnv
 from robots.auto import resolve
+from robots.procedural import random_arm_urdf, write_random_arms
 from structprior.errors import StructPriorError
 from structprior.torch_kinematics import TorchArm
 from structprior.universal import MAX_JOINTS, NODE_DIM, RobotTable, universal_layout
@@ -167,7 +168,22 @@ def test_bad_agnostic_runs_are_one_line(argv, says, tmp_path, capsys):
 
 @pytest.mark.parametrize("name", [*robots.names(), *robots.EXAMPLE_ARMS])
 def test_every_example_robot_data_arm_becomes_a_task(name):
-    spec = resolve(name)
+    check_becomes_a_task(resolve(name))
+
+
+def test_random_arms_are_reproducible_and_become_tasks(tmp_path):
+    paths = write_random_arms(tmp_path, 3, seed=0)
+    assert [p.name for p in paths] == ["rand_0_0.urdf", "rand_0_1.urdf", "rand_0_2.urdf"]
+    assert random_arm_urdf(7) == random_arm_urdf(7) != random_arm_urdf(8)
+    for path in paths:
+        spec = resolve(str(path))
+        assert spec.ee == "tool0"
+        n = check_becomes_a_task(spec)
+        assert n in (6, 7)
+
+
+def check_becomes_a_task(spec) -> int:
+    """Prior, twin and PyBullet env of ``spec``, twin/PyBullet agreement and the Jacobian; returns N."""
     prior = spec_chain_and_prior(spec, "urdf")[1]
     assert prior.n >= 5 and np.isfinite(prior.P).all()
     twin = KinematicTrackingVectorEnv(spec, 2, config=TRACKING)
@@ -187,6 +203,7 @@ def test_every_example_robot_data_arm_becomes_a_task(name):
         J = tab.arm.jacobian(twin.home[None])[0].double()
         dq = torch.full_like(q, 1e-3)
         assert torch.allclose(twin.fk(twin.home[None] + dq.float())[0].double() - twin.home_ee.double(), J @ dq[0], atol=2e-5)
+    return prior.n
 
 
 def test_td3_trains_the_agnostic_actor_on_two_arms(tmp_path):

@@ -1,0 +1,120 @@
+"""Procedurally generated serial arms: more training bodies for the robot-agnostic actor (method §11).
+
+Three training arms are few bodies to generalise from (SMP, MetaMorph and Body Transformer train
+on dozens to thousands of morphologies), so :func:`random_arm_urdf` writes random 6- or 7-joint
+revolute arms in the style of real ones: each joint frame is the parent's turned by one of
+{0, ±90° about x, ±90° about y} (so consecutive axes are parallel or perpendicular, as in a DH
+chain), offset along the parent's z by a link length, sometimes also sideways (a UR-style
+shoulder offset); the lengths are scaled to a random total reach. Every link has an inertia and a
+small sphere (PyBullet loads the file for evaluation), the hand is a fixed ``tool0``.
+
+    .venv/bin/python -m robots.procedural OUT_DIR [--count 12] [--seed 0]
+
+writes OUT_DIR/rand_SEED_I.urdf for the arms whose automatic spec (robots.auto) derives — an arm
+that cannot become a task (e.g. a singular chain) is skipped and the next seed drawn — and prints
+their paths, comma-separated, for ``train --actor ugt --robot iiwa,panda,ur5,<those>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from structprior.errors import StructPriorError
+
+REACH = (0.6, 1.3)  # m, the total of the link offsets
+TURNS = ((0, 0, 0), (math.pi / 2, 0, 0), (-math.pi / 2, 0, 0), (0, math.pi / 2, 0), (0, -math.pi / 2, 0))
+TURN_P = (0.3, 0.2, 0.2, 0.15, 0.15)
+SIDE_OFFSET_P = 0.25  # chance of a sideways offset (m, up to ±0.15 before scaling)
+
+
+def _link(name: str, mass: float) -> str:
+    i = 0.004 * mass
+    return (f'  <link name="{name}">\n'
+            f'    <inertial><mass value="{mass:.3f}"/><origin xyz="0 0 0"/>'
+            f'<inertia ixx="{i:.5f}" iyy="{i:.5f}" izz="{i:.5f}" ixy="0" ixz="0" iyz="0"/></inertial>\n'
+            '    <visual><geometry><sphere radius="0.04"/></geometry></visual>\n'
+            '    <collision><geometry><sphere radius="0.04"/></geometry></collision>\n'
+            '  </link>\n')  # fmt: skip
+
+
+def random_arm_urdf(seed: int, n: int | None = None, name: str | None = None) -> str:
+    """The URDF text of a random revolute arm of ``n`` joints (default: 6 or 7, drawn)."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.choice([6, 7])) if n is None else n
+    name = name or f"rand_{seed}"
+    lengths = rng.uniform(0.05, 0.45, n + 1)  # joint i's offset along its parent's z; the last: tool0
+    lengths[0] = rng.uniform(0.1, 0.3)
+    side = np.where(rng.random(n + 1) < SIDE_OFFSET_P, rng.uniform(-0.15, 0.15, n + 1), 0.0)
+    scale = rng.uniform(*REACH) / lengths.sum()
+    lengths, side = lengths * scale, side * scale
+    turns = [TURNS[0]] + [TURNS[k] for k in rng.choice(len(TURNS), n - 1, p=TURN_P)]  # joint 1: a base yaw
+    parts = [f'<?xml version="1.0"?>\n<robot name="{name}">\n', _link("base_link", 4.0)]
+    parent = "base_link"
+    for i in range(n):
+        child = f"link{i + 1}"
+        lim = rng.uniform(1.5, 3.0)
+        rpy = " ".join(f"{a:.6f}" for a in turns[i])
+        parts.append(_link(child, float(rng.uniform(0.5, 3.0))))
+        parts.append(f'  <joint name="joint{i + 1}" type="revolute">\n'
+                     f'    <parent link="{parent}"/><child link="{child}"/>\n'
+                     f'    <origin xyz="0 {side[i]:.4f} {lengths[i]:.4f}" rpy="{rpy}"/><axis xyz="0 0 1"/>\n'
+                     f'    <limit lower="{-lim:.3f}" upper="{lim:.3f}" effort="100" '
+                     f'velocity="{rng.uniform(1.5, 3.0):.3f}"/>\n'
+                     '  </joint>\n')  # fmt: skip
+        parent = child
+    parts.append(_link("tool0", 0.1))
+    parts.append(f'  <joint name="tool0_joint" type="fixed">\n    <parent link="{parent}"/><child link="tool0"/>\n'
+                 f'    <origin xyz="0 0 {lengths[n]:.4f}" rpy="0 0 0"/>\n  </joint>\n</robot>\n')  # fmt: skip
+    return "".join(parts)
+
+
+def write_random_arms(out_dir: str | Path, count: int, seed: int = 0) -> list[Path]:
+    """``count`` random arms whose automatic spec derives, as OUT_DIR/rand_SEED_I.urdf (draws
+    further seeds for those that cannot become a task)."""
+    from robots.auto import derive_spec  # lazy: pinocchio
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths: list[Path] = []
+    draw = 0
+    while len(paths) < count:
+        if draw > 10 * count + 10:
+            raise StructPriorError(f"only {len(paths)} of {count} random arms became tasks; try another --seed")
+        arm_seed = seed * 100_003 + draw
+        draw += 1
+        path = out / f"rand_{seed}_{len(paths)}.urdf"
+        path.write_text(random_arm_urdf(arm_seed, name=path.stem))
+        try:
+            derive_spec(path, ee="tool0")
+        except StructPriorError:
+            path.unlink()
+            continue
+        paths.append(path)
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m robots.procedural", description=__doc__.split("\n")[0])
+    p.add_argument("out", type=Path)
+    p.add_argument("--count", type=int, default=12)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    if not 1 <= args.count <= 1000:
+        print(f"--count must be between 1 and 1000, got {args.count}", file=sys.stderr)
+        return 2
+    try:
+        paths = write_random_arms(args.out, args.count, args.seed)
+    except (StructPriorError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(",".join(str(x) for x in paths))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
