@@ -214,3 +214,17 @@ def test_td3_trains_the_agnostic_actor_on_two_arms(tmp_path):
     ck = load_checkpoint(run)
     assert ck["buffer"]["a"].shape[1] == MAX_JOINTS and ck["agent"]["critic_updates"] > 0
     assert "ur5/rmse" in json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
+
+
+def test_random_arms_cli_bad_input_is_one_line(tmp_path, capsys):
+    from robots.procedural import main as procedural_main
+
+    assert procedural_main([str(tmp_path / "a"), "--count", "0"]) == 2
+    blocked = tmp_path / "file"
+    blocked.write_text("not a folder")
+    assert procedural_main([str(blocked), "--count", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "--count must be" in err[0] and "file" in err[1]
+    assert procedural_main([str(tmp_path / "ok"), "--count", "2", "--seed", "3"]) == 0
+    printed = capsys.readouterr().out.strip().split(",")
+    assert [p.rsplit("/", 1)[1] for p in printed] == ["rand_3_0.urdf", "rand_3_1.urdf"]
