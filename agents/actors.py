@@ -14,9 +14,9 @@ from __future__ import annotations
 import math
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
+from agents.attention import attention
 from agents.config import NetConfig
 from structprior.layout import ObsLayout
 from structprior.nn import NodeFeatureEncoder, StructuralAttentionBias
@@ -92,8 +92,8 @@ class GraphEncoder(nn.Module):
 class EncoderLayer(nn.Module):
     """Pre-LN encoder layer: x + w ⊙ O(Attn(LN x; bias)), then x + FFN(LN x).
 
-    Attention is softmax(Q_h K_hᵀ/√d_h + B_h) V_h for all heads in one fused
-    ``scaled_dot_product_attention`` call, the bias passed as a float mask. ``node_weight``
+    Attention is softmax(Q_h K_hᵀ/√d_h + B_h) V_h for all heads at once (:func:`agents.attention.attention`:
+    written out for short sequences on CPU, ``scaled_dot_product_attention`` on CUDA). ``node_weight``
     (w_i) scales node i's attention output after the output projection, before the residual.
     """
 
@@ -107,18 +107,13 @@ class EncoderLayer(nn.Module):
 
     def split_heads(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         b, n, d = x.shape
-        # split the last axis, not view(b, n, 3, H, d_h).permute(2, 0, 3, 1, 4): that permute's copy
-        # and its backward (a stack, then a copy back) cost ~4 % of GT's actor update at batch 128
         q, k, v = (z.view(b, n, self.heads, self.d_head).transpose(1, 2) for z in self.qkv(self.norm1(x)).split(d, -1))
         return q, k, v  # each (B, H, N, d_h)
 
     def forward(
         self, x: torch.Tensor, bias: torch.Tensor | None = None, node_weight: torch.Tensor | None = None
     ) -> torch.Tensor:
-        q, k, v = self.split_heads(x)
-        mask = None if bias is None else bias.to(q.dtype)
-        att = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (B, H, N, d_h)
-        att = self.out(att.transpose(1, 2).reshape(x.shape))
+        att = self.out(attention(self.qkv(self.norm1(x)), self.heads, None if bias is None else bias.to(x.dtype)))
         if node_weight is not None:  # (N,) for one arm or (B, N) per sample
             att = att * node_weight[..., None]
         x = x + att

@@ -1,6 +1,7 @@
 """Per actor at the paper's Table 1 sizes: parameters and milliseconds per critic and per actor update.
 
     .venv/bin/python benchmarks/bench_update.py [--batch 512] [--repeats 7] [--iters 10] [--device cpu]
+                                                [--default-malloc]
 
 Each figure is the median over ``repeats`` timings of ``iters`` updates on a random batch (the
 critic update includes the TD3 target: target actor forward and target critics). The actor
@@ -9,7 +10,8 @@ and attention: the kernels that carry the FLOPs) and divided by its time; "peak"
 matmul timed in the same process with the same thread count. A VM core's speed drifts by ±20 %
 within a minute (neighbours on the host), so the peak is timed again right before each timing of
 the actor update, and "% peak" is the median over the ``repeats`` rounds of (update GFLOP/s) /
-(that round's peak GFLOP/s): a ratio measured side by side.
+(that round's peak GFLOP/s): a ratio measured side by side. Like ``train``, the benchmark first
+lets malloc keep freed memory (``tools.train.keep_freed_memory``; ``--default-malloc`` to compare).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from agents import TD3, NetConfig, TD3Config, TwinCritic, make_actor
 from agents.actors import ACTORS
 from envs.task import TaskConfig, observation_layout
 from structprior import build_prior, extract_chain
+from tools.train import keep_freed_memory
 
 
 def timed(fn, iters: int, repeats: int, device: str) -> float:
@@ -81,15 +84,19 @@ def main() -> None:
     ap.add_argument("--robot", default="iiwa")
     ap.add_argument("--actors", nargs="+", default=list(ACTORS), choices=list(ACTORS))
     ap.add_argument("--compile", action="store_true", help="also time torch.compile'd networks (side by side)")
+    ap.add_argument("--default-malloc", action="store_true",
+                    help="leave glibc's malloc as it is (train keeps freed memory: tools.train.keep_freed_memory)")
     ap.add_argument("--record", action="store_true", help="also write the table into RESULTS.md")
     args = ap.parse_args()
     block = "bench_update_compile" if args.compile else "bench_update"
+    kept = False if args.default_malloc else keep_freed_memory()
     with recorded(block, args.record):
         spec = robots.get(args.robot)
         prior = build_prior(extract_chain(spec.urdf, ee=spec.ee, base=spec.base), "urdf", 1.5, spec.workspace_scale)
         n, b, dev = prior.n, args.batch, args.device
         layout = observation_layout(TaskConfig(), n)
-        print(f"robot {args.robot} (N = {n}), batch {b}, device {dev}, torch threads {torch.get_num_threads()}")
+        print(f"robot {args.robot} (N = {n}), batch {b}, device {dev}, torch threads {torch.get_num_threads()}, "
+              f"malloc keeps freed memory: {'yes' if kept else 'no'}")
         peak = matmul_peak(dev)
         print(f"fp32 matmul peak (2048², this process, at the start): {peak:.0f} GFLOP/s; "
               "% peak = median over rounds of the update's rate / the peak timed just before it")

@@ -89,3 +89,32 @@ def test_node_features_by_hand():
     assert torch.allclose(x[3, :3], torch.tensor([-0.4, 0.5, (0.1 + 0.2 + 0.3 - 0.4) / 21]))
     assert torch.allclose(x[0, 3:6], torch.tensor([0.5 / 1.2, 0.0, 0.6]), atol=1e-6)
     assert torch.equal(x[:, 6], enc.identity[:, 0])
+
+
+@pytest.mark.parametrize("bias_shape", [None, (4, 7, 7), (3, 4, 7, 7), (3, 1, 1, 7)])
+def test_short_sequence_attention_matches_sdpa_values_and_gradients(bias_shape):
+    """The hand-written backward (agents.attention) against torch's own attention, in float64:
+    the same output and the same gradients for q, k, v and every bias shape the actors pass
+    (GT's per-head (H, N, N), the robot-agnostic GT's per-sample one, a key mask)."""
+    import torch.nn.functional as F
+
+    from agents.attention import ShortSequenceAttention
+
+    torch.manual_seed(0)
+    b, n, heads, dh = 3, 7, 4, 8
+    qkv = torch.randn(b, n, 3 * heads * dh, dtype=torch.float64, requires_grad=True)
+    bias = None if bias_shape is None else torch.randn(bias_shape, dtype=torch.float64, requires_grad=True)
+    inputs = (qkv,) if bias is None else (qkv, bias)
+
+    def reference(qkv, bias=None):
+        q, k, v = (z.view(b, n, heads, dh).transpose(1, 2) for z in qkv.split(heads * dh, -1))
+        out = F.scaled_dot_product_attention(q, k, v, attn_mask=bias)
+        return out.transpose(1, 2).reshape(b, n, heads * dh)
+
+    ours = ShortSequenceAttention.apply(qkv, bias, heads)
+    torch.testing.assert_close(ours, reference(*inputs))
+    g = torch.randn_like(ours)
+    torch.testing.assert_close(
+        torch.autograd.grad(ours, inputs, g), torch.autograd.grad(reference(*inputs), inputs, g)
+    )
+    assert torch.autograd.gradcheck(lambda *x: ShortSequenceAttention.apply(x[0], x[1] if len(x) > 1 else None, heads), inputs)

@@ -24,6 +24,7 @@ left are dropped and temp files of interrupted writes removed.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import os
 import signal
@@ -102,6 +103,21 @@ def set_threads(threads: int | None) -> None:
         if not 1 <= threads <= 1024:
             raise StructPriorError(f"--threads must be between 1 and 1024, got {threads}")
         torch.set_num_threads(threads)
+
+
+def keep_freed_memory(limit: int = 1 << 30) -> bool:
+    """Ask glibc's malloc to keep freed memory for reuse (up to ``limit`` bytes) instead of handing
+    each large block back to the kernel. A training step allocates and frees the same few-MB tensors
+    every update; returned to the kernel, each comes back as fresh pages that fault and are zeroed
+    again (huge pages where transparent huge pages are on). Measured on GT's actor update at batch
+    128: 49 → 53-54 % of the matmul peak (benchmarks/bench_update.py, RESULTS.md). The same as
+    MALLOC_MMAP_THRESHOLD_/MALLOC_TRIM_THRESHOLD_ in the environment; a no-op (False) off glibc."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_mmap_threshold = -1, -3  # glibc's malloc.h
+        return bool(libc.mallopt(m_mmap_threshold, limit)) and bool(libc.mallopt(m_trim_threshold, limit))
+    except (OSError, AttributeError):
+        return False
 
 
 def parse_sets(items: list[str]) -> dict:
@@ -396,6 +412,7 @@ def _main(argv: list[str] | None = None) -> int:
     if args.minutes is not None and not 0 < args.minutes < 1e6:
         raise StructPriorError(f"--minutes must be a positive number of minutes, got {args.minutes}")
     set_threads(args.threads)
+    keep_freed_memory()
     cfg, run_dir = open_run(args)
     with run_lock(run_dir):  # one writer per run directory; the kernel releases it if we die
         init = None
