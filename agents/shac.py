@@ -405,6 +405,16 @@ class SHAC:
         er = d["ep_return"]
         self.ep_return = None if er is None else er.to(self.device, torch.float32).clone()
 
+    def load_critic(self, d: dict) -> None:
+        """Take the value critic, its target and the observation statistics of another agent's
+        :meth:`state_dict` (a fine-tune's start); the actor, optimisers and counters stay."""
+        if not isinstance(d, dict) or any(k not in d for k in CRITIC_PARTS):
+            raise ValueError(f"agent state has no {', '.join(CRITIC_PARTS)}")
+        for k in CRITIC_PARTS:
+            _check_tensors(d[k], getattr(self, k).state_dict(), f"agent.{k}")
+        for k in CRITIC_PARTS:
+            getattr(self, k).load_state_dict(d[k])
+
     def check_state_dict(self, d) -> None:
         """ValueError naming the first entry of ``d`` (untrusted, from a checkpoint) this agent cannot use."""
         if not isinstance(d, dict):
@@ -446,4 +456,5 @@ def _adam(params: list[torch.Tensor], lr: float, betas: tuple[float, float]) -> 
 
 
 NETWORKS = ("actor", "critic", "critic_target", "obs_rms")
+CRITIC_PARTS = NETWORKS[1:]
 OPTIMISERS = ("actor_opt", "critic_opt")

@@ -81,6 +81,22 @@ def test_td3_fine_tune_starts_from_the_shac_actor(tmp_path):
         assert all(torch.equal(a[k], b[net][k]) for k in a), net
 
 
+def test_shac_fine_tune_starts_the_value_critic_too_when_it_fits(tmp_path):
+    src = tmp_path / "src"
+    assert train_main(["--actor", "mlp", "--device", "cpu", "--out", str(src), *SHAC, "--steps", "128"]) == 0
+    source = load_checkpoint(src)["agent"]
+    # critic_iterations=0: the critic is never fitted here, so it must still be the source's
+    tail = ["--steps", "64", "--eval-every", "64", "--set", "shac.critic_iterations=0"]
+    for name, extra, taken in (("same", [], True), ("wider", ["--set", "shac.critic_hidden=64"], False)):
+        run = tmp_path / name
+        assert train_main(["--init-from", str(src), "--device", "cpu", "--out", str(run), *SHAC, *tail, *extra]) == 0
+        assert json.loads((run / "config.json").read_text())["init_from"].get("critic", False) is taken
+        if taken:
+            tuned = load_checkpoint(run)["agent"]
+            assert all(torch.equal(source["critic"][k], tuned["critic"][k]) for k in source["critic"])
+            assert tuned["obs_rms"]["count"] > source["obs_rms"]["count"]  # the statistics go on from the source's
+
+
 @pytest.mark.parametrize(
     "argv, says",
     [

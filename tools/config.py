@@ -17,7 +17,8 @@ Two training algorithms (``algo``): ``td3`` (method §5; PyBullet or the twin) a
 ``td3.total_steps`` environment transitions for either (a SHAC run ends at the first window
 boundary at or past it, h·E transitions per window); SHAC reads its own settings from ``shac.*``
 and ignores the other ``td3.*`` fields. ``init_from`` records the run whose actor a run started
-from (``train --init-from``): ``{"run", "step", "sha256"}`` of that checkpoint.
+from (``train --init-from``): ``{"run", "step", "sha256"}`` of that checkpoint, and ``"critic": true``
+when a SHAC run also took the source's value critic and observation statistics (SHAC from SHAC).
 
 ``prior = "auto"`` resolves, when a run is created, to ``paper`` for the paper preset on the iiwa
 (the only arm the paper's constants describe) and to ``urdf`` otherwise; config.json records the
@@ -94,9 +95,11 @@ class RunConfig:
         if self.algo == "shac" and self.sim != "kinematic":
             raise StructPriorError("algo shac learns through the twin's gradients: use sim kinematic (--sim kinematic)")
         if self.init_from is not None and not (
-            isinstance(self.init_from, dict) and set(self.init_from) == {"run", "step", "sha256"}
+            isinstance(self.init_from, dict)
+            and set(self.init_from) in ({"run", "step", "sha256"}, {"run", "step", "sha256", "critic"})
+            and self.init_from.get("critic", False) in (True, False)
         ):
-            raise StructPriorError('init_from must be null or {"run", "step", "sha256"} (written by --init-from)')
+            raise StructPriorError('init_from must be null or {"run", "step", "sha256"[, "critic"]} (written by --init-from)')
         if self.actor in AGNOSTIC_ACTORS and self.sim != "kinematic":
             raise StructPriorError(f"actor {self.actor} trains in the twin (several arms at once): use --sim kinematic")
         several = "," in self.robot

@@ -53,7 +53,15 @@ from tools.checkpoint import (
 from tools.common import run_cli
 from tools.config import ALGOS, PRESETS, SIMS, RunConfig, preset, split_overrides
 from envs.task import observation_layout
-from tools.trainer import Trainer, build_trainer, load_actor, read_reference, resolve_config, truncate_jsonl
+from tools.trainer import (
+    Trainer,
+    build_trainer,
+    load_actor,
+    load_value_critic,
+    read_reference,
+    resolve_config,
+    truncate_jsonl,
+)
 
 # what `train` writes into a run directory (one holding only these may be reused: claim_new_run)
 RUN_FILES = ("config.json", "prior.json", "reference.json", "metrics.jsonl", "episodes.jsonl", "evaluation.json")
@@ -215,7 +223,13 @@ def check_init_source(src: str, src_cfg: RunConfig, ck: dict, cfg: RunConfig) ->
             shown = f" ('{a}', not '{b}')" if isinstance(a, str) else ""
             raise StructPriorError(f"--init-from {src}: its {what} differs from this run's{shown}; "
                                    "an actor starts only a run of the same actor, robot, prior, networks and task layout")  # fmt: skip
-    return {"run": str(src), "step": ck["step"], "sha256": ck["digest"]["sha256"]}
+    record = {"run": str(src), "step": ck["step"], "sha256": ck["digest"]["sha256"]}
+    # SHAC from SHAC also starts the value critic there: a fresh V(s) bootstraps every window's
+    # actor gradient with noise until it is fitted, and the fine-tune's first windows undo what the
+    # actor knew (UR3 from the 15-arm policy fell from 0.8 to 0.0 success before it recovered)
+    if cfg.algo == src_cfg.algo == "shac" and cfg.shac.critic_hidden == src_cfg.shac.critic_hidden:
+        record["critic"] = True
+    return record
 
 
 def default_out(cfg: RunConfig) -> Path:
@@ -366,6 +380,8 @@ def start(args, cfg: RunConfig, run_dir: Path, ck: dict | None, init: dict | Non
     try:
         if ck is None and init is not None:
             load_actor(trainer.agent, init["agent"]["actor"], cfg.init_from["run"])
+            if cfg.init_from.get("critic"):
+                load_value_critic(trainer.agent, init["agent"], cfg.init_from["run"])
         if ck is not None:
             try:
                 trainer.restore(ck)

@@ -593,6 +593,15 @@ def load_actor(agent: TD3 | SHAC, state: dict, source: str) -> None:
         raise StructPriorError(f"--init-from {source}: its actor does not fit this run's ({first_line(exc)})") from None
 
 
+def load_value_critic(agent: SHAC, state: dict, source: str) -> None:
+    """Start a SHAC ``agent``'s value critic, its target and the observation statistics the critic
+    reads from another SHAC run's agent ``state`` (``--init-from`` between SHAC runs)."""
+    try:
+        agent.load_critic(state)
+    except ValueError as exc:
+        raise StructPriorError(f"--init-from {source}: its value critic does not fit this run's ({first_line(exc)})") from None
+
+
 def check_buffer_fits(cfg: RunConfig, state_dim: int, action_dim: int) -> None:
     """Refuse a replay buffer larger than the device's memory (it is allocated whole, up front)."""
     need = cfg.td3.buffer_size * (2 * state_dim + action_dim + 2) * 4
