@@ -8,7 +8,7 @@ chain), offset along the parent's z by a link length, sometimes also sideways (a
 shoulder offset); the lengths are scaled to a random total reach. Every link has an inertia and a
 small sphere (PyBullet loads the file for evaluation), the hand is a fixed ``tool0``.
 
-    .venv/bin/python -m robots.procedural OUT_DIR [--count 12] [--seed 0]
+    .venv/bin/python -m robots.procedural OUT_DIR [--count 12] [--seed 0] [--six-share P]
 
 writes OUT_DIR/rand_SEED_I.urdf for the arms whose automatic spec (robots.auto) derives — an arm
 that cannot become a task (e.g. a singular chain) is skipped and the next seed drawn — and prints
@@ -42,10 +42,12 @@ def _link(name: str, mass: float) -> str:
             '  </link>\n')  # fmt: skip
 
 
-def random_arm_urdf(seed: int, n: int | None = None, name: str | None = None) -> str:
-    """The URDF text of a random revolute arm of ``n`` joints (default: 6 or 7, drawn)."""
+def random_arm_urdf(seed: int, n: int | None = None, name: str | None = None, six_share: float | None = None) -> str:
+    """The URDF text of a random revolute arm of ``n`` joints (default: 6 or 7, drawn; 6 with
+    probability ``six_share``, or evenly when it is None — the draw the first arm sets used)."""
     rng = np.random.default_rng(seed)
-    n = int(rng.choice([6, 7])) if n is None else n
+    if n is None:
+        n = int(rng.choice([6, 7])) if six_share is None else int(rng.choice([6, 7], p=[six_share, 1 - six_share]))
     name = name or f"rand_{seed}"
     lengths = rng.uniform(0.05, 0.45, n + 1)  # joint i's offset along its parent's z; the last: tool0
     lengths[0] = rng.uniform(0.1, 0.3)
@@ -73,7 +75,7 @@ def random_arm_urdf(seed: int, n: int | None = None, name: str | None = None) ->
     return "".join(parts)
 
 
-def write_random_arms(out_dir: str | Path, count: int, seed: int = 0) -> list[Path]:
+def write_random_arms(out_dir: str | Path, count: int, seed: int = 0, six_share: float | None = None) -> list[Path]:
     """``count`` random arms whose automatic spec derives, as OUT_DIR/rand_SEED_I.urdf (draws
     further seeds for those that cannot become a task)."""
     from robots.auto import derive_spec  # lazy: pinocchio
@@ -88,7 +90,7 @@ def write_random_arms(out_dir: str | Path, count: int, seed: int = 0) -> list[Pa
         arm_seed = seed * 100_003 + draw
         draw += 1
         path = out / f"rand_{seed}_{len(paths)}.urdf"
-        path.write_text(random_arm_urdf(arm_seed, name=path.stem))
+        path.write_text(random_arm_urdf(arm_seed, name=path.stem, six_share=six_share))
         try:
             derive_spec(path, ee="tool0")
         except StructPriorError:
@@ -103,12 +105,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("out", type=Path)
     p.add_argument("--count", type=int, default=12)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--six-share", type=float, default=None, help="chance of a 6-joint arm (default: even draw)")
     args = p.parse_args(argv)
+    if args.six_share is not None and not 0 <= args.six_share <= 1:
+        print(f"--six-share must be between 0 and 1, got {args.six_share}", file=sys.stderr)
+        return 2
     if not 1 <= args.count <= 1000:
         print(f"--count must be between 1 and 1000, got {args.count}", file=sys.stderr)
         return 2
     try:
-        paths = write_random_arms(args.out, args.count, args.seed)
+        paths = write_random_arms(args.out, args.count, args.seed, args.six_share)
     except (StructPriorError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -225,6 +225,18 @@ def test_random_arms_cli_bad_input_is_one_line(tmp_path, capsys):
     assert procedural_main([str(blocked), "--count", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "--count must be" in err[0] and "file" in err[1]
+    assert procedural_main([str(tmp_path / "b"), "--six-share", "1.5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--six-share must be" in err[0]
     assert procedural_main([str(tmp_path / "ok"), "--count", "2", "--seed", "3"]) == 0
     printed = capsys.readouterr().out.strip().split(",")
     assert [p.rsplit("/", 1)[1] for p in printed] == ["rand_3_0.urdf", "rand_3_1.urdf"]
+
+
+def test_six_share_sets_the_joint_count_and_leaves_the_default_draw_alone():
+    from robots.procedural import random_arm_urdf
+
+    joints = lambda text: text.count('type="revolute"')  # noqa: E731
+    assert all(joints(random_arm_urdf(seed, six_share=1.0)) == 6 for seed in range(8))
+    assert all(joints(random_arm_urdf(seed, six_share=0.0)) == 7 for seed in range(8))
+    assert random_arm_urdf(5) == random_arm_urdf(5, six_share=None)  # the arm sets already drawn stay the same
