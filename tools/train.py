@@ -117,8 +117,9 @@ def keep_freed_memory(limit: int = 1 << 30) -> bool:
     """Ask glibc's malloc to keep freed memory for reuse (up to ``limit`` bytes) instead of handing
     each large block back to the kernel. A training step allocates and frees the same few-MB tensors
     every update; returned to the kernel, each comes back as fresh pages that fault and are zeroed
-    again (huge pages where transparent huge pages are on). Measured on GT's actor update at batch
-    128: 49 → 53-54 % of the matmul peak (benchmarks/bench_update.py, RESULTS.md). The same as
+    again (huge pages where transparent huge pages are on). On GT's actor update at batch 128 one
+    alternation read 49 → 53-54 % of the matmul peak, a second A/B no clear change
+    (benchmarks/bench_update.py --default-malloc, RESULTS.md bench_update). The same as
     MALLOC_MMAP_THRESHOLD_/MALLOC_TRIM_THRESHOLD_ in the environment; a no-op (False) off glibc."""
     try:
         libc = ctypes.CDLL("libc.so.6")
