@@ -8,7 +8,7 @@ chain), offset along the parent's z by a link length, sometimes also sideways (a
 shoulder offset); the lengths are scaled to a random total reach. Every link has an inertia and a
 small sphere (PyBullet loads the file for evaluation), the hand is a fixed ``tool0``.
 
-    .venv/bin/python -m robots.procedural OUT_DIR [--count 12] [--seed 0] [--six-share P]
+    .venv/bin/python -m robots.procedural OUT_DIR [--count 12] [--seed 0] [--six-share P] [--planar-share P]
 
 writes OUT_DIR/rand_SEED_I.urdf for the arms whose automatic spec (robots.auto) derives — an arm
 that cannot become a task (e.g. a singular chain) is skipped and the next seed drawn — and prints
@@ -42,9 +42,16 @@ def _link(name: str, mass: float) -> str:
             '  </link>\n')  # fmt: skip
 
 
-def random_arm_urdf(seed: int, n: int | None = None, name: str | None = None, six_share: float | None = None) -> str:
+def random_arm_urdf(
+    seed: int, n: int | None = None, name: str | None = None, six_share: float | None = None,
+    planar_share: float | None = None,
+) -> str:
     """The URDF text of a random revolute arm of ``n`` joints (default: 6 or 7, drawn; 6 with
-    probability ``six_share``, or evenly when it is None — the draw the first arm sets used)."""
+    probability ``six_share``, or evenly when it is None — the draw the first arm sets used).
+
+    ``planar_share``: the chance that a joint whose axis is parallel to its parent's sits at the end
+    of a link *across* that axis (along the parent's x) instead of along it — the planar
+    shoulder–elbow–wrist linkage of UR-style arms, which the default draw (None) never makes."""
     rng = np.random.default_rng(seed)
     if n is None:
         n = int(rng.choice([6, 7])) if six_share is None else int(rng.choice([6, 7], p=[six_share, 1 - six_share]))
@@ -55,16 +62,20 @@ def random_arm_urdf(seed: int, n: int | None = None, name: str | None = None, si
     scale = rng.uniform(*REACH) / lengths.sum()
     lengths, side = lengths * scale, side * scale
     turns = [TURNS[0]] + [TURNS[k] for k in rng.choice(len(TURNS), n - 1, p=TURN_P)]  # joint 1: a base yaw
+    across = np.zeros(n, bool)
+    if planar_share is not None:  # only then: the default draw stays the one earlier arm sets used
+        across = (rng.random(n) < planar_share) & np.array([i > 0 and t == TURNS[0] for i, t in enumerate(turns)])
     parts = [f'<?xml version="1.0"?>\n<robot name="{name}">\n', _link("base_link", 4.0)]
     parent = "base_link"
     for i in range(n):
         child = f"link{i + 1}"
         lim = rng.uniform(1.5, 3.0)
         rpy = " ".join(f"{a:.6f}" for a in turns[i])
+        xyz = f"{lengths[i]:.4f} {side[i]:.4f} 0" if across[i] else f"0 {side[i]:.4f} {lengths[i]:.4f}"
         parts.append(_link(child, float(rng.uniform(0.5, 3.0))))
         parts.append(f'  <joint name="joint{i + 1}" type="revolute">\n'
                      f'    <parent link="{parent}"/><child link="{child}"/>\n'
-                     f'    <origin xyz="0 {side[i]:.4f} {lengths[i]:.4f}" rpy="{rpy}"/><axis xyz="0 0 1"/>\n'
+                     f'    <origin xyz="{xyz}" rpy="{rpy}"/><axis xyz="0 0 1"/>\n'
                      f'    <limit lower="{-lim:.3f}" upper="{lim:.3f}" effort="100" '
                      f'velocity="{rng.uniform(1.5, 3.0):.3f}"/>\n'
                      '  </joint>\n')  # fmt: skip
@@ -75,7 +86,9 @@ def random_arm_urdf(seed: int, n: int | None = None, name: str | None = None, si
     return "".join(parts)
 
 
-def write_random_arms(out_dir: str | Path, count: int, seed: int = 0, six_share: float | None = None) -> list[Path]:
+def write_random_arms(
+    out_dir: str | Path, count: int, seed: int = 0, six_share: float | None = None, planar_share: float | None = None
+) -> list[Path]:
     """``count`` random arms whose automatic spec derives, as OUT_DIR/rand_SEED_I.urdf (draws
     further seeds for those that cannot become a task)."""
     from robots.auto import derive_spec  # lazy: pinocchio
@@ -90,7 +103,7 @@ def write_random_arms(out_dir: str | Path, count: int, seed: int = 0, six_share:
         arm_seed = seed * 100_003 + draw
         draw += 1
         path = out / f"rand_{seed}_{len(paths)}.urdf"
-        path.write_text(random_arm_urdf(arm_seed, name=path.stem, six_share=six_share))
+        path.write_text(random_arm_urdf(arm_seed, name=path.stem, six_share=six_share, planar_share=planar_share))
         try:
             derive_spec(path, ee="tool0")
         except StructPriorError:
@@ -106,15 +119,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--count", type=int, default=12)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--six-share", type=float, default=None, help="chance of a 6-joint arm (default: even draw)")
+    p.add_argument("--planar-share", type=float, default=None,
+                   help="chance of a link across a parallel joint axis (UR-style; default: none)")
     args = p.parse_args(argv)
-    if args.six_share is not None and not 0 <= args.six_share <= 1:
-        print(f"--six-share must be between 0 and 1, got {args.six_share}", file=sys.stderr)
-        return 2
+    for flag, v in (("--six-share", args.six_share), ("--planar-share", args.planar_share)):
+        if v is not None and not 0 <= v <= 1:
+            print(f"{flag} must be between 0 and 1, got {v}", file=sys.stderr)
+            return 2
     if not 1 <= args.count <= 1000:
         print(f"--count must be between 1 and 1000, got {args.count}", file=sys.stderr)
         return 2
     try:
-        paths = write_random_arms(args.out, args.count, args.seed, args.six_share)
+        paths = write_random_arms(args.out, args.count, args.seed, args.six_share, args.planar_share)
     except (StructPriorError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -239,4 +239,20 @@ def test_six_share_sets_the_joint_count_and_leaves_the_default_draw_alone():
     joints = lambda text: text.count('type="revolute"')  # noqa: E731
     assert all(joints(random_arm_urdf(seed, six_share=1.0)) == 6 for seed in range(8))
     assert all(joints(random_arm_urdf(seed, six_share=0.0)) == 7 for seed in range(8))
-    assert random_arm_urdf(5) == random_arm_urdf(5, six_share=None)  # the arm sets already drawn stay the same
+    assert random_arm_urdf(5) == random_arm_urdf(5, six_share=None, planar_share=None)  # earlier arm sets stay
+
+
+def test_planar_share_puts_links_across_parallel_axes_only():
+    import re
+
+    from robots.procedural import random_arm_urdf
+
+    def joints(text):  # (xyz, rpy) of each revolute joint's origin
+        return [tuple(map(float, (*m[0].split(), *m[1].split()))) for m in re.findall(r'<origin xyz="([^"]+)" rpy="([^"]+)"/><axis', text)]
+
+    across = lambda j: j[0] != 0 and j[2] == 0  # noqa: E731  offset along the parent's x, none along its z
+    for seed in range(6):
+        assert not any(across(j) for j in joints(random_arm_urdf(seed)))
+        planar = joints(random_arm_urdf(seed, planar_share=1.0))
+        # every joint parallel to its parent's axis (no turn), except the first, is across; no other is
+        assert [across(j) for j in planar] == [i > 0 and j[3:] == (0, 0, 0) for i, j in enumerate(planar)]
