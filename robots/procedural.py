@@ -8,7 +8,7 @@ chain), offset along the parent's z by a link length, sometimes also sideways (a
 shoulder offset); the lengths are scaled to a random total reach. Every link has an inertia and a
 small sphere (PyBullet loads the file for evaluation), the hand is a fixed ``tool0``.
 
-    .venv/bin/python -m robots.procedural OUT_DIR [--count 12] [--seed 0] [--six-share P] [--planar-share P]
+    .venv/bin/python -m robots.procedural OUT_DIR [--count 12] [--seed 0] [--six-share P] [--planar-share P] [--reach LO HI]
 
 writes OUT_DIR/rand_SEED_I.urdf for the arms whose automatic spec (robots.auto) derives — an arm
 that cannot become a task (e.g. a singular chain) is skipped and the next seed drawn — and prints
@@ -44,14 +44,15 @@ def _link(name: str, mass: float) -> str:
 
 def random_arm_urdf(
     seed: int, n: int | None = None, name: str | None = None, six_share: float | None = None,
-    planar_share: float | None = None,
+    planar_share: float | None = None, reach: tuple[float, float] = REACH,
 ) -> str:
     """The URDF text of a random revolute arm of ``n`` joints (default: 6 or 7, drawn; 6 with
     probability ``six_share``, or evenly when it is None — the draw the first arm sets used).
 
     ``planar_share``: the chance that a joint whose axis is parallel to its parent's sits at the end
     of a link *across* that axis (along the parent's x) instead of along it — the planar
-    shoulder–elbow–wrist linkage of UR-style arms, which the default draw (None) never makes."""
+    shoulder–elbow–wrist linkage of UR-style arms, which the default draw (None) never makes.
+    ``reach``: the range (m) the arm's total link length is drawn from."""
     rng = np.random.default_rng(seed)
     if n is None:
         n = int(rng.choice([6, 7])) if six_share is None else int(rng.choice([6, 7], p=[six_share, 1 - six_share]))
@@ -59,7 +60,7 @@ def random_arm_urdf(
     lengths = rng.uniform(0.05, 0.45, n + 1)  # joint i's offset along its parent's z; the last: tool0
     lengths[0] = rng.uniform(0.1, 0.3)
     side = np.where(rng.random(n + 1) < SIDE_OFFSET_P, rng.uniform(-0.15, 0.15, n + 1), 0.0)
-    scale = rng.uniform(*REACH) / lengths.sum()
+    scale = rng.uniform(*reach) / lengths.sum()
     lengths, side = lengths * scale, side * scale
     turns = [TURNS[0]] + [TURNS[k] for k in rng.choice(len(TURNS), n - 1, p=TURN_P)]  # joint 1: a base yaw
     across = np.zeros(n, bool)
@@ -87,7 +88,8 @@ def random_arm_urdf(
 
 
 def write_random_arms(
-    out_dir: str | Path, count: int, seed: int = 0, six_share: float | None = None, planar_share: float | None = None
+    out_dir: str | Path, count: int, seed: int = 0, six_share: float | None = None,
+    planar_share: float | None = None, reach: tuple[float, float] = REACH,
 ) -> list[Path]:
     """``count`` random arms whose automatic spec derives, as OUT_DIR/rand_SEED_I.urdf (draws
     further seeds for those that cannot become a task)."""
@@ -103,7 +105,7 @@ def write_random_arms(
         arm_seed = seed * 100_003 + draw
         draw += 1
         path = out / f"rand_{seed}_{len(paths)}.urdf"
-        path.write_text(random_arm_urdf(arm_seed, name=path.stem, six_share=six_share, planar_share=planar_share))
+        path.write_text(random_arm_urdf(arm_seed, name=path.stem, six_share=six_share, planar_share=planar_share, reach=reach))
         try:
             derive_spec(path, ee="tool0")
         except StructPriorError:
@@ -121,7 +123,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--six-share", type=float, default=None, help="chance of a 6-joint arm (default: even draw)")
     p.add_argument("--planar-share", type=float, default=None,
                    help="chance of a link across a parallel joint axis (UR-style; default: none)")
+    p.add_argument("--reach", type=float, nargs=2, default=REACH, metavar=("LO", "HI"),
+                   help=f"range of the arms' total link length, m (default {REACH[0]} {REACH[1]})")
     args = p.parse_args(argv)
+    if not 0.05 <= args.reach[0] <= args.reach[1] <= 10:
+        print(f"--reach takes LO HI with 0.05 <= LO <= HI <= 10 (m), got {args.reach[0]} {args.reach[1]}", file=sys.stderr)
+        return 2
     for flag, v in (("--six-share", args.six_share), ("--planar-share", args.planar_share)):
         if v is not None and not 0 <= v <= 1:
             print(f"{flag} must be between 0 and 1, got {v}", file=sys.stderr)
@@ -130,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"--count must be between 1 and 1000, got {args.count}", file=sys.stderr)
         return 2
     try:
-        paths = write_random_arms(args.out, args.count, args.seed, args.six_share, args.planar_share)
+        paths = write_random_arms(args.out, args.count, args.seed, args.six_share, args.planar_share, tuple(args.reach))
     except (StructPriorError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -226,8 +226,9 @@ def test_random_arms_cli_bad_input_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "--count must be" in err[0] and "file" in err[1]
     assert procedural_main([str(tmp_path / "b"), "--six-share", "1.5"]) == 2
+    assert procedural_main([str(tmp_path / "b"), "--reach", "2", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--six-share must be" in err[0]
+    assert len(err) == 2 and "--six-share must be" in err[0] and "--reach takes LO HI" in err[1]
     assert procedural_main([str(tmp_path / "ok"), "--count", "2", "--seed", "3"]) == 0
     printed = capsys.readouterr().out.strip().split(",")
     assert [p.rsplit("/", 1)[1] for p in printed] == ["rand_3_0.urdf", "rand_3_1.urdf"]
@@ -239,7 +240,7 @@ def test_six_share_sets_the_joint_count_and_leaves_the_default_draw_alone():
     joints = lambda text: text.count('type="revolute"')  # noqa: E731
     assert all(joints(random_arm_urdf(seed, six_share=1.0)) == 6 for seed in range(8))
     assert all(joints(random_arm_urdf(seed, six_share=0.0)) == 7 for seed in range(8))
-    assert random_arm_urdf(5) == random_arm_urdf(5, six_share=None, planar_share=None)  # earlier arm sets stay
+    assert random_arm_urdf(5) == random_arm_urdf(5, six_share=None, planar_share=None, reach=(0.6, 1.3))  # earlier sets stay
 
 
 def test_planar_share_puts_links_across_parallel_axes_only():
