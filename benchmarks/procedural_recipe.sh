@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# One 10-minute run of the robot-agnostic GT with generated arms, then zero-shot on the 13 unseen
+# example-robot-data arms (RESULTS.md procedural_arms, procedural_arms_replicates, procedural_arms_recipes).
+#   bash benchmarks/procedural_recipe.sh RECIPE ARM_SEED TRAIN_SEED [EPISODES]
+# RECIPE: default (12 arms, the generator's defaults), A (24 arms, 2/3 with 6 joints),
+#         B (12 arms, 2/3 with 6 joints, links across parallel axes), C (B with reach 0.6-1.6 m)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export OMP_NUM_THREADS=1
+R=$1; A=$2; S=$3; EP=${4:-20}
+case $R in
+  default) GEN="--count 12"; E=60 ;;
+  A) GEN="--count 24 --six-share 0.67"; E=81 ;;
+  B) GEN="--count 12 --six-share 0.67 --planar-share 1.0"; E=60 ;;
+  C) GEN="--count 12 --six-share 0.67 --planar-share 1.0 --reach 0.6 1.6"; E=60 ;;
+  *) echo "RECIPE must be default, A, B or C, got '$R'" >&2; exit 2 ;;
+esac
+OUT=runs/procedural/recipe_${R}_a${A}_s${S}
+mkdir -p "$OUT"
+ARMS=$(.venv/bin/python -m robots.procedural "$OUT/arms" $GEN --seed "$A")
+.venv/bin/python -m tools.train --actor ugt --algo shac --task tracking --device cpu --threads 1 --seed "$S" \
+    --robot "iiwa,panda,ur5,$ARMS" --num-envs $E --steps 400000 --minutes 10 --eval-every 100000000 \
+    --checkpoint-every 100000000 --eval-episodes 2 --out "$OUT/multi"
+.venv/bin/python -m tools.evaluate "$OUT/multi" --episodes "$EP" \
+    --robot ur3,ur10,so101,tiago_arm,xarm7,z1,kinova_j2s6s200,so100,tiago_pro_left,baxter_left,pr2_left,talos_left_arm,romeo_left
