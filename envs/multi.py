@@ -1,5 +1,7 @@
-"""Several arms in one vector env: the kinematic twins of K robots (E_k envs each) stepped together,
-seen through the robot-agnostic observation of ``structprior.universal`` (method §11).
+"""Several arms in one vector env, seen through the robot-agnostic observation of
+``structprior.universal`` (method §11): the kinematic twins of K robots (E_k envs each) stepped
+together (:class:`MultiRobotTwinEnv`), or their PyBullet envs stepped round-robin
+(:class:`MultiRobotPyBulletEnv`).
 
 ``MultiRobotTwinEnv(specs, num_envs, task, device)`` splits ``num_envs`` as evenly as it can over
 the robots (env e belongs to robot ``robot_index[e]``). Observations are (E, D_u) torch tensors,
@@ -20,7 +22,9 @@ import robots
 from envs import inputs as I
 from envs.kinematic_env import KinematicTrackingVectorEnv
 from envs.task import TaskConfig
+from envs.vector import PyBulletVectorEnv
 from structprior.prior import StructuralPrior
+from structprior.torch_kinematics import TorchArm
 from structprior.universal import MAX_JOINTS, RobotTable, universal_layout
 
 SHARED = ("t", "p", "goal", "p0", "needs_reset")  # per-env state concatenated over the robots
@@ -94,6 +98,99 @@ class MultiRobotTwinEnv:
         if missing:
             raise I.StructPriorError(f"saved env state {missing[0]} is missing or not {self.num_envs} envs long")
         parts = [{k: d[k][self._rows(i)] for k in SHARED} | dict(sub) for i, sub in enumerate(d["robots"])]
+        backups = [env.state_dict() for env in self.envs]
+        try:
+            for env, part in zip(self.envs, parts):
+                env.load_state_dict(part)
+        except I.StructPriorError:
+            for env, b in zip(self.envs, backups):  # all or nothing
+                env.load_state_dict(b)
+            raise
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+class MultiRobotPyBulletEnv:
+    """K robots' PyBullet envs in one vector env, for TD3 on real dynamics (``train --robot a,b,c
+    --actor ugt --sim pybullet``).
+
+    ``MultiRobotPyBulletEnv(specs, priors, num_envs, task)`` splits ``num_envs`` over the robots as
+    :class:`MultiRobotTwinEnv` does (robot k owns rows ``bounds[k]:bounds[k+1]``); each vector step
+    steps robot 0's E_0 PyBullet envs, then robot 1's, … in turn (round-robin, all in this process),
+    so every batch of transitions holds every robot. Observations come back as (E, D_u) float32
+    numpy arrays of the robot-agnostic layout, actions go in as (E, M) in [−1, 1]; each robot takes
+    the first N_k columns of its rows, times its a_max. Next-step autoreset, like
+    :class:`~envs.vector.PyBulletVectorEnv`, whose checkpoint rule it keeps (``checkpoint_anytime``
+    is False: saved when every sub-env's episode has just ended, as the random states of the next
+    resets). ``info`` holds the keys every robot's envs report, concatenated over the robots.
+    """
+
+    checkpoint_anytime = False
+    torch_native = False
+
+    def __init__(self, specs: list[robots.RobotSpec], priors: list[StructuralPrior], num_envs: int,
+                 config: TaskConfig | None = None):  # fmt: skip
+        self.sizes = split(num_envs, len(specs))
+        self.envs: list[PyBulletVectorEnv] = []
+        try:
+            for spec, e in zip(specs, self.sizes):
+                self.envs.append(PyBulletVectorEnv(spec, e, config))
+            self.tables = [RobotTable(p, env.layout, env.a_max, TorchArm(s.urdf, s.base, s.ee))
+                           for p, env, s in zip(priors, self.envs, specs)]  # fmt: skip
+        except BaseException:
+            self.close()  # the robots already connected to PyBullet
+            raise
+        self.names = [s.name for s in specs]
+        self.num_envs, self.cfg = num_envs, self.envs[0].cfg
+        self.robot_index = np.repeat(np.arange(len(specs)), self.sizes)
+        self.bounds = np.cumsum([0, *self.sizes])
+        self.layout = universal_layout()
+        self.a_max, self.n = 1.0, MAX_JOINTS
+        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (MAX_JOINTS,), dtype=np.float32)
+        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (self.layout.dim,), dtype=np.float32)
+
+    def _rows(self, k: int) -> slice:
+        return slice(int(self.bounds[k]), int(self.bounds[k + 1]))
+
+    def _universal(self, parts: list[np.ndarray]) -> np.ndarray:
+        with torch.no_grad():
+            out = [tab.encode(torch.as_tensor(o, dtype=torch.float32)) for tab, o in zip(self.tables, parts)]
+        return torch.cat(out).numpy()
+
+    @staticmethod
+    def _infos(infos: list[dict]) -> dict:
+        common = set(infos[0]).intersection(*infos[1:])
+        return {key: np.concatenate([np.asarray(i[key]) for i in infos]) for key in sorted(common)}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        outs = [env.reset(seed=None if seed is None else seed + 7919 * k, options=options)
+                for k, env in enumerate(self.envs)]  # fmt: skip
+        return self._universal([o[0] for o in outs]), self._infos([o[1] for o in outs])
+
+    def step(self, actions):
+        a = actions
+        if type(a) is not np.ndarray or a.dtype.kind != "f":
+            a = I.real_array(actions, "actions")
+        if a.shape != (self.num_envs, MAX_JOINTS):
+            raise I.shape_error("actions", (self.num_envs, MAX_JOINTS), a.shape, "one row of M normalised actions per env")
+        outs = []
+        for k, (env, tab) in enumerate(zip(self.envs, self.tables)):
+            joint_v = tab.decode(torch.as_tensor(a[self._rows(k)], dtype=torch.float64)).numpy()
+            outs.append(env.step(joint_v))
+        obs = self._universal([o[0] for o in outs])
+        r, term, trunc = (np.concatenate([o[i] for o in outs]) for i in (1, 2, 3))
+        return obs, r, term, trunc, self._infos([o[4] for o in outs])
+
+    def state_dict(self) -> dict:
+        return {"robots": [env.state_dict() for env in self.envs]}
+
+    def load_state_dict(self, d: dict) -> None:
+        """Continue from :meth:`state_dict`'s output; every robot's part is checked before any changes."""
+        parts = d.get("robots") if isinstance(d, dict) else None
+        if not isinstance(parts, list) or len(parts) != len(self.envs):
+            raise I.StructPriorError(f"saved env state is not a {len(self.envs)}-robot PyBullet env's state_dict()")
         backups = [env.state_dict() for env in self.envs]
         try:
             for env, part in zip(self.envs, parts):

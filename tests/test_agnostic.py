@@ -15,9 +15,10 @@ import robots
 from agents import NetConfig, make_actor
 from agents.shac import SHAC, SHACConfig
 from envs.kinematic_env import KinematicTrackingVectorEnv
-from envs.multi import MultiRobotTwinEnv
+from envs.multi import MultiRobotPyBulletEnv, MultiRobotTwinEnv
 from envs.task import make_task, observation_layout
 from envs.tracking_env import TrackingEnv
+from envs.vector import PyBulletVectorEnv
 from robots.auto import resolve
 from robots.procedural import random_arm_urdf, write_random_arms
 from structprior.errors import StructPriorError
@@ -114,6 +115,60 @@ def test_multi_robot_twin_matches_each_twin_and_is_differentiable():
         MultiRobotTwinEnv(specs, priors, 1, TRACKING)
 
 
+def test_multi_robot_pybullet_steps_each_arm_in_turn_and_restores_its_stream():
+    specs = [robots.get(n) for n in ("iiwa", "ur5")]
+    priors = [spec_chain_and_prior(s, "urdf")[1] for s in specs]
+    env = MultiRobotPyBulletEnv(specs, priors, 3, TRACKING)
+    alone = PyBulletVectorEnv(specs[1], 1, TRACKING)
+    try:
+        assert env.sizes == [2, 1] and env.robot_index.tolist() == [0, 0, 1]
+        obs, _ = env.reset(seed=4)
+        o1, _ = alone.reset(seed=4 + 7919)  # robot k's envs are seeded seed + 7919 k, as in the twin
+        enc = lambda o: env.tables[1].encode(torch.as_tensor(o, dtype=torch.float32)).numpy()  # noqa: E731
+        assert obs.shape == (3, env.layout.dim) and obs.dtype == np.float32
+        np.testing.assert_allclose(obs[2:], enc(o1), atol=1e-6)
+        rng = np.random.default_rng(0)
+        for _ in range(3):
+            a = rng.uniform(-1, 1, (3, MAX_JOINTS)).astype(np.float32)
+            obs, r, term, trunc, _ = env.step(a)
+            o1, r1, *_ = alone.step(a[2:, :6] * specs[1].velocity_bound)  # its first N columns, times a_max
+            np.testing.assert_allclose(obs[2:], enc(o1), atol=1e-5)
+            assert r[2] == pytest.approx(float(r1[0])) and r.shape == term.shape == trunc.shape == (3,)
+        saved = env.state_dict()
+        first = env.reset()[0]
+        env.load_state_dict(saved)
+        np.testing.assert_array_equal(env.reset()[0], first)  # the same next resets: the stream continues
+        with pytest.raises(StructPriorError, match="2-robot PyBullet"):
+            env.load_state_dict({"robots": saved["robots"][:1]})
+        bad = {"robots": [saved["robots"][0], {"np_random": ["x"]}]}
+        with pytest.raises(StructPriorError, match="PCG64"):
+            env.load_state_dict(bad)
+        env.load_state_dict(saved)  # robot 0 was rolled back with it: all or nothing
+        np.testing.assert_array_equal(env.reset()[0], first)
+        with pytest.raises(StructPriorError, match="actions"):
+            env.step(np.zeros((3, 6)))
+    finally:
+        env.close()
+        alone.close()
+
+
+def test_td3_trains_the_agnostic_actor_on_two_arms_in_pybullet_and_resumes_exactly(tmp_path):
+    common = ["--actor", "ugt", "--robot", "iiwa,ur5", "--sim", "pybullet", "--task", "tracking", "--warmup", "600",
+              "--batch-size", "16", "--eval-episodes", "1", "--eval-every", "800", "--checkpoint-every", "400",
+              "--device", "cpu", "--threads", "1"]  # fmt: skip
+    straight, split_run = tmp_path / "straight", tmp_path / "split"
+    assert train_main([*common, "--steps", "800", "--out", str(straight)]) == 0
+    assert train_main([*common, "--steps", "400", "--out", str(split_run)]) == 0
+    assert train_main(["--resume", str(split_run), "--steps", "800"]) == 0
+    a, b = load_checkpoint(straight), load_checkpoint(split_run)
+    assert a["step"] == b["step"] == 800 and a["agent"]["critic_updates"] > 0
+    assert all(torch.equal(a["agent"]["actor"][k], b["agent"]["actor"][k]) for k in a["agent"]["actor"])
+    cfg = json.loads((straight / "config.json").read_text())
+    assert cfg["sim"] == "pybullet" and cfg["num_envs"] == 2  # one PyBullet env per arm by default
+    row = json.loads((straight / "metrics.jsonl").read_text().splitlines()[-1])
+    assert {"iiwa/success", "ur5/rmse"} <= set(row)
+
+
 def test_shac_learns_through_several_arms_at_once():
     specs = [robots.get(n) for n in ("panda", "ur5")]
     env = MultiRobotTwinEnv(specs, [spec_chain_and_prior(s, "urdf")[1] for s in specs], 4, TRACKING)
@@ -156,7 +211,8 @@ def test_train_on_two_arms_then_zero_shot_and_fine_tune_on_a_third(tmp_path, cap
     "argv, says",
     [
         (["--actor", "gt", "--robot", "iiwa,ur5"], "need a robot-agnostic actor"),
-        (["--actor", "ugt", "--robot", "iiwa", "--sim", "pybullet"], "trains in the twin"),
+        (["--actor", "ugt", "--robot", "iiwa,ur5", "--sim", "pybullet", "--algo", "shac"], "use sim kinematic"),
+        (["--actor", "ugt", "--robot", "iiwa,ur5", "--sim", "pybullet", "--num-envs", "1"], "fewer than the 2 robots"),
         (["--actor", "ugt", "--robot", "iiwa,iiwa", "--sim", "kinematic"], "repeated robot"),
         (["--actor", "ugt", "--robot", "iiwa", "--sim", "kinematic", "--task", "paper"], "--task tracking"),
     ],

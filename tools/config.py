@@ -100,8 +100,6 @@ class RunConfig:
             and self.init_from.get("critic", False) in (True, False)
         ):
             raise StructPriorError('init_from must be null or {"run", "step", "sha256"[, "critic"]} (written by --init-from)')
-        if self.actor in AGNOSTIC_ACTORS and self.sim != "kinematic":
-            raise StructPriorError(f"actor {self.actor} trains in the twin (several arms at once): use --sim kinematic")
         several = "," in self.robot
         if several and self.actor not in AGNOSTIC_ACTORS:
             raise StructPriorError(f"several robots ({self.robot}) need a robot-agnostic actor: --actor ugt")

@@ -158,9 +158,12 @@ def new_config(args) -> RunConfig:
                 setattr(args, flag, value)
     over = {"robot": args.robot, "actor": args.actor, "device": pick_device(args.device or "auto")}
     over["algo"] = args.algo or "td3"
-    twin_only = args.algo == "shac" or args.actor in AGNOSTIC_ACTORS  # learners that train in the twin only
-    over |= {"sim": args.sim or ("kinematic" if twin_only else "pybullet"), "num_envs": args.num_envs or 1,
-             "compile": args.compile}
+    # SHAC needs the twin; the robot-agnostic actor trains there by default (several arms at once)
+    twin_first = args.algo == "shac" or args.actor in AGNOSTIC_ACTORS
+    sim = args.sim or ("kinematic" if twin_first else "pybullet")
+    # several arms in PyBullet: one env per arm unless told (each vector step steps them in turn)
+    envs = args.num_envs or (args.robot.count(",") + 1 if sim == "pybullet" and "," in args.robot else 1)
+    over |= {"sim": sim, "num_envs": envs, "compile": args.compile}
     flags = {
         "seed": "seed",
         "updates_per_step": "updates_per_round",
@@ -492,8 +495,8 @@ def parser() -> argparse.ArgumentParser:
                    help="td3 (default) or shac: analytic gradients through the kinematic twin (method §9)")  # fmt: skip
     p.add_argument("--init-from", metavar="RUN", help="start the actor from RUN's checkpoint (same actor and robot)")
     p.add_argument("--minutes", type=float, help="end this session after M training minutes, with a checkpoint")
-    p.add_argument("--sim", choices=list(SIMS), default=None, help="training simulator (default pybullet)")
-    p.add_argument("--num-envs", type=int, help="envs stepped together (twin copies or PyBullet envs; default 1)")
+    p.add_argument("--sim", choices=list(SIMS), default=None, help="training simulator (default pybullet; kinematic for --algo shac and --actor ugt)")
+    p.add_argument("--num-envs", type=int, help="envs stepped together (twin copies or PyBullet envs; default 1, one per arm for several arms in PyBullet)")
     p.add_argument(
         "--threads", type=int, help="torch CPU threads (default: 1 on machines with ≤ 2 cores, else torch's default)"
     )

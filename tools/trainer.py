@@ -54,7 +54,7 @@ from agents.shac import SHAC
 from agents.policy import ActorPolicy
 from envs.dls import DLSController
 from envs.evaluation import run_episodes, summarize
-from envs.multi import MultiRobotTwinEnv
+from envs.multi import MultiRobotPyBulletEnv, MultiRobotTwinEnv
 from envs.task import observation_layout
 from envs.tracking_env import TrackingEnv
 from envs.vector import make_vector_env
@@ -673,10 +673,14 @@ def agnostic_parts(cfg: RunConfig) -> tuple[list[robots.RobotSpec], list[Structu
 
 
 def build_agnostic_trainer(cfg: RunConfig, run_dir: Path, logger: TrainLogger | None = None) -> Trainer:
-    """A robot-agnostic actor (method §11) on one or several arms: their twins in one vector env,
-    evaluation on each arm's PyBullet env (mean and per-robot metrics in metrics.jsonl)."""
+    """A robot-agnostic actor (method §11) on one or several arms: their twins in one vector env, or
+    (TD3, ``sim`` pybullet) their PyBullet envs round-robin; evaluation on each arm's PyBullet env
+    (mean and per-robot metrics in metrics.jsonl)."""
     specs, priors = agnostic_parts(cfg)
-    env = MultiRobotTwinEnv(specs, priors, cfg.num_envs, cfg.task, cfg.device)
+    if cfg.sim == "pybullet":
+        env = MultiRobotPyBulletEnv(specs, priors, cfg.num_envs, cfg.task)
+    else:
+        env = MultiRobotTwinEnv(specs, priors, cfg.num_envs, cfg.task, cfg.device)
     layout, shac = env.layout, cfg.algo == "shac"
     try:
         if not shac:
