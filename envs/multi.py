@@ -133,6 +133,11 @@ class MultiRobotPyBulletEnv:
     def __init__(self, specs: list[robots.RobotSpec], priors: list[StructuralPrior], num_envs: int,
                  config: TaskConfig | None = None):  # fmt: skip
         self.sizes = split(num_envs, len(specs))
+        if self.sizes[0] > I.MAX_PYBULLET_ENVS:
+            raise I.StructPriorError(
+                f"--num-envs {num_envs} gives {self.sizes[0]} PyBullet envs per arm, more than {I.MAX_PYBULLET_ENVS}; "
+                f"give at most {I.MAX_PYBULLET_ENVS * len(specs)}"
+            )
         self.envs: list[PyBulletVectorEnv] = []
         try:
             for spec, e in zip(specs, self.sizes):

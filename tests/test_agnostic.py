@@ -213,6 +213,7 @@ def test_train_on_two_arms_then_zero_shot_and_fine_tune_on_a_third(tmp_path, cap
         (["--actor", "gt", "--robot", "iiwa,ur5"], "need a robot-agnostic actor"),
         (["--actor", "ugt", "--robot", "iiwa,ur5", "--sim", "pybullet", "--algo", "shac"], "use sim kinematic"),
         (["--actor", "ugt", "--robot", "iiwa,ur5", "--sim", "pybullet", "--num-envs", "1"], "fewer than the 2 robots"),
+        (["--actor", "ugt", "--robot", "iiwa,ur5", "--sim", "pybullet", "--num-envs", "1000"], "at most 512"),
         (["--actor", "ugt", "--robot", "iiwa,iiwa", "--sim", "kinematic"], "repeated robot"),
         (["--actor", "ugt", "--robot", "iiwa", "--sim", "kinematic", "--task", "paper"], "--task tracking"),
     ],
