@@ -1,6 +1,6 @@
-"""Cheaper SHAC windows against the time to the goal: GT on the iiwa tracking task (issue 13).
+"""Cheaper SHAC windows against the time to the goal, beside TD3: GT on the iiwa tracking task (issue 13).
 
-    .venv/bin/python benchmarks/bench_shac_windows.py [--configs h16 h8 h8_c2 h8_c2_lr h4_e32_c2]
+    .venv/bin/python benchmarks/bench_shac_windows.py [--configs h16 h8 h8_c2 h8_c2_lr h4_e32_c2 td3_pybullet]
         [--seeds 0 1 2] [--minutes 0.25] [--eval-every 1024] [--out runs/shac_windows] [--record NAME]
     .venv/bin/python benchmarks/bench_shac_windows.py --table-only --out runs/shac_windows
 
@@ -8,8 +8,9 @@ A SHAC window costs one differentiable rollout of h steps for E envs plus ``crit
 passes of the value fit (method §10). Shorter windows and fewer critic passes give more actor
 updates per second; this measures whether that reaches the goal (held-out PyBullet success ≥ 0.9
 and RMSE ≤ 2 cm) sooner. Each run is one ``train --algo shac`` process (quick preset, one torch
-thread, one after the other), evaluated on the 10 held-out targets every ``--eval-every`` steps;
-times are ``train_s`` (evaluations excluded) at the first evaluation that meets each threshold.
+thread, one after the other), evaluated on the 10 held-out targets every ``--eval-every`` steps
+(the TD3 baseline: ``--sim pybullet``, 0.75 min, evaluated every 250 steps); times are
+``train_s`` (evaluations excluded) at the first evaluation that meets each threshold.
 """
 
 from __future__ import annotations
@@ -22,14 +23,22 @@ from bench_algos import GOAL_RMSE, GOAL_SUCCESS, first_goal, metrics, train
 
 from results import recorded
 
+SHAC = ["--algo", "shac"]
+# name: (label, train flags, evaluation interval or None for --eval-every, minutes or None for --minutes)
 CONFIGS = {
-    "h16": ("defaults (h = 16, 8 critic passes, E = 16)", []),
-    "h8": ("h = 8", ["--set", "shac.horizon=8"]),
-    "h8_c2": ("h = 8, 2 critic passes", ["--set", "shac.horizon=8", "--set", "shac.critic_iterations=2"]),
-    "h8_c2_lr": ("h = 8, 2 passes, actor_lr 1e-3",
-                 ["--set", "shac.horizon=8", "--set", "shac.critic_iterations=2", "--set", "shac.actor_lr=1e-3"]),
-    "h4_e32_c2": ("h = 4, E = 32, 2 passes",
-                  ["--num-envs", "32", "--set", "shac.horizon=4", "--set", "shac.critic_iterations=2"]),
+    "h16": ("SHAC defaults (h 16, 8 critic passes, E 16)", SHAC, None, None),
+    "h8": ("SHAC h 8", [*SHAC, "--set", "shac.horizon=8"], None, None),
+    "h8_c2": ("SHAC h 8, 2 critic passes", [*SHAC, "--set", "shac.horizon=8", "--set", "shac.critic_iterations=2"],
+              None, None),
+    "h8_c2_lr": ("SHAC h 8, 2 passes, actor_lr 1e-3",
+                 [*SHAC, "--set", "shac.horizon=8", "--set", "shac.critic_iterations=2", "--set", "shac.actor_lr=1e-3"],
+                 None, None),
+    "h4_e32_c2": ("SHAC h 4, E 32, 2 passes",
+                  [*SHAC, "--num-envs", "32", "--set", "shac.horizon=4", "--set", "shac.critic_iterations=2"],
+                  None, None),
+    # the baseline: ttg_fine_eval's fastest TD3 (PyBullet, one env), evaluated every 250 steps (~5 s)
+    "td3_pybullet": ("TD3 in PyBullet, 1 env (eval / 250 steps)", ["--sim", "pybullet", "--steps", "100000000"],
+                     250, 0.75),
 }  # fmt: skip
 
 
@@ -47,7 +56,7 @@ def table(out: Path, configs: list[str], seeds: list[int]) -> str:
     fmt = lambda s: "—" if s is None else f"{s:.1f}"  # noqa: E731
     lines = [f"training seconds to held-out success ≥ {GOAL_SUCCESS:.0%} (to 90 %) and to that with RMSE ≤ "
              f"{1000 * GOAL_RMSE:.0f} mm (to goal); — = not within the budget; median over the seeds that got there",
-             f"{'config':<34}{'steps/s':>8}{'to 90 %: per seed':>22}{'median':>8}{'to goal: per seed':>22}"
+             f"{'config':<44}{'steps/s':>8}{'to 90 %: per seed':>22}{'median':>8}{'to goal: per seed':>22}"
              f"{'median':>8}{'final mm':>10}"]  # fmt: skip
     for name in configs:
         runs = [metrics(out / f"{name}_seed{s}") for s in seeds]
@@ -58,7 +67,7 @@ def table(out: Path, configs: list[str], seeds: list[int]) -> str:
         tg = [seconds(r, goal=True) for r in runs]
         rate = statistics.median(r[-1]["step"] / r[-1]["train_s"] for r in runs)
         final = statistics.median(1000 * r[-1]["rmse"] for r in runs)
-        lines.append(f"{CONFIGS[name][0]:<34}{rate:>8.0f}{' / '.join(map(fmt, t90)):>22}{fmt(_median(t90)):>8}"
+        lines.append(f"{CONFIGS[name][0]:<44}{rate:>8.0f}{' / '.join(map(fmt, t90)):>22}{fmt(_median(t90)):>8}"
                      f"{' / '.join(map(fmt, tg)):>22}{fmt(_median(tg)):>8}{final:>10.1f}")  # fmt: skip
     return "\n".join(lines)
 
@@ -67,8 +76,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=list(CONFIGS))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--minutes", type=float, default=0.25, help="training minutes per run")
-    ap.add_argument("--eval-every", type=int, default=1024, help="held-out evaluation interval (steps)")
+    ap.add_argument("--minutes", type=float, default=0.25, help="training minutes per SHAC run")
+    ap.add_argument("--eval-every", type=int, default=1024, help="held-out evaluation interval of SHAC runs (steps)")
     ap.add_argument("--actor", default="gt")
     ap.add_argument("--robot", default="iiwa")
     ap.add_argument("--out", type=Path, default=Path("runs/shac_windows"))
@@ -81,8 +90,15 @@ def main() -> None:
         args.out.mkdir(parents=True, exist_ok=True)
         for seed in args.seeds:
             for name in args.configs:
-                flags = ["--algo", "shac", *CONFIGS[name][1]]
-                train(args.out / f"{name}_seed{seed}", args, seed, flags, args.eval_every, args.minutes)
+                _, flags, every, minutes = CONFIGS[name]
+                train(
+                    args.out / f"{name}_seed{seed}",
+                    args,
+                    seed,
+                    flags,
+                    every or args.eval_every,
+                    minutes or args.minutes,
+                )
     with recorded(args.record or "shac_windows", args.record is not None):
         print(
             f"{args.actor} by SHAC on {args.robot}, tracking task, {args.minutes:g} training minutes per run, "
