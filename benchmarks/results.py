@@ -190,9 +190,10 @@ if __name__ == "__main__":
 
 
 @contextlib.contextmanager
-def recorded(name: str, enabled: bool):
+def recorded(name: str, enabled: bool, path: str | Path = RESULTS):
     """Tee what the benchmark prints inside the block; with ``enabled`` (``--record``), write it to
-    RESULTS.md as block ``name`` when the block ends without error."""
+    ``path`` (RESULTS.md) as block ``name`` when the block ends without error, with the command line
+    less ``--record`` (and its ``NAME``)."""
     buf = io.StringIO()
 
     class Tee(io.TextIOBase):
@@ -206,6 +207,8 @@ def recorded(name: str, enabled: bool):
     with contextlib.redirect_stdout(Tee()):
         yield
     if enabled:
-        argv = [a for a in sys.argv if a != "--record"]
-        record(name, buf.getvalue().rstrip("\n"), shlex.join([".venv/bin/python", *argv]))
-        print(f"recorded block '{name}' in {RESULTS}")
+        argv, i = list(sys.argv), sys.argv.index("--record") if "--record" in sys.argv else -1
+        if i >= 0:  # the flag, and its value where it takes one (``--record NAME``)
+            del argv[i : i + (2 if argv[i + 1 : i + 2] == [name] else 1)]
+        record(name, buf.getvalue().rstrip("\n"), shlex.join([".venv/bin/python", *argv]), path)
+        print(f"recorded block '{name}' in {path}")
