@@ -6,7 +6,7 @@ and the ``tracking`` extras a_prev, ref_err, phase) becomes, per sample, the con
 
 | field | size | unit | meaning |
 |---|---|---|---|
-| `nodes` | M·F | – | per joint (F = 21): the method §3 features x̃_i (11: q, q̇/v_max, Σq/(3N), a_prev/v_max, ρ/ρ_max, ĝ_x, ĝ_y, ref_err/5 cm, t/T); 5 Jacobian features: j_i = (∂p_ee/∂q_i)/reach (3, root frame), j_i·ref_err/5 cm, j_i·ĝ; 5 descriptors: l_i / reach, r_i / 180°, w_i, i / (N−1), 1 if prismatic |
+| `nodes` | M·F | – | per joint (F = 21): the method §3 features x̃_i (11: q, q̇/v_max, Σq/(3N), a_prev/v_max, ρ/ρ_max, ĝ_x, ĝ_y, ref_err/5 cm, t/T); 5 Jacobian features: j_i = (∂p_ee/∂q_i)/reach (3, root frame), j_i·ref_err/5 cm, j_i·ĝ; 5 descriptors: l_i / reach, min(r_i, 180°) / 180°, w_i, i / (N−1), 1 if prismatic |
 | `mask` | M | – | 1 for the robot's N joints, 0 for padding |
 | `P` | M·M | – | the prior P (method §2), zero-padded |
 | `A` | M·M | – | the row-normalised chain adjacency A, zero-padded |
@@ -53,13 +53,19 @@ def universal_layout(m: int = MAX_JOINTS) -> ObsLayout:
     )
 
 
+RANGE_CAP = 180.0  # degrees: a half range beyond a full turn reaches no angle that 180° does not
+
+
 def joint_descriptors(prior: StructuralPrior) -> np.ndarray:
-    """(N, 5): link length / reach, half range / 180°, node weight w, chain position, prismatic."""
+    """(N, 5): link length / reach, min(half range, 180°) / 180°, node weight w, chain position, prismatic.
+
+    The range is capped at a full turn (±180°): UR and xArm joints are limited to ±360°, and without
+    the cap their descriptor (2.0) lay outside everything the training arms show (≤ 1.0)."""
     n = prior.n
     reach = float(np.sum(prior.l)) or 1.0
     pos = np.arange(n) / max(n - 1, 1)
     prismatic = np.array([t == "prismatic" for t in prior.joint_types], dtype=float)
-    return np.stack([prior.l / reach, prior.r / 180.0, prior.w, pos, prismatic], axis=1)
+    return np.stack([prior.l / reach, np.minimum(prior.r, RANGE_CAP) / RANGE_CAP, prior.w, pos, prismatic], axis=1)
 
 
 class RobotTable:

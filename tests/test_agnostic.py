@@ -23,7 +23,7 @@ from robots.auto import resolve
 from robots.procedural import random_arm_urdf, write_random_arms
 from structprior.errors import StructPriorError
 from structprior.torch_kinematics import TorchArm
-from structprior.universal import MAX_JOINTS, NODE_DIM, RobotTable, universal_layout
+from structprior.universal import MAX_JOINTS, NODE_DIM, RobotTable, joint_descriptors, universal_layout
 from tools.checkpoint import load_checkpoint
 from tools.common import spec_chain_and_prior
 from tools.evaluate import main as evaluate_main
@@ -56,6 +56,17 @@ def test_padded_observation_holds_the_robot_and_nothing_of_the_padding():
     assert torch.count_nonzero(P[:, 6:]) == 0 and torch.count_nonzero(P[:, :, 6:]) == 0
     a = torch.rand(3, MAX_JOINTS) * 2 - 1
     assert torch.allclose(tab.decode(a), a[:, :6] * 1.5)
+
+
+def test_range_descriptor_is_capped_at_a_full_turn():
+    # UR3's joints turn ±360°, iiwa's less than ±180°: beyond a full turn the descriptor must not
+    # grow, or an unseen UR arm reads as nothing a training arm ever showed
+    ur3 = spec_chain_and_prior(robots.example_arm("ur3"), "urdf")[1]
+    iiwa = spec_chain_and_prior(robots.get("iiwa"), "urdf")[1]
+    assert ur3.r.max() > 180.0
+    assert np.allclose(joint_descriptors(ur3)[:, 1], np.minimum(ur3.r, 180.0) / 180.0)
+    assert joint_descriptors(ur3)[:, 1].max() == 1.0
+    assert np.allclose(joint_descriptors(iiwa)[:, 1], iiwa.r / 180.0)
 
 
 def test_actor_serves_mixed_arms_and_ignores_padding_and_batch_mates():
