@@ -207,8 +207,9 @@ def recorded(name: str, enabled: bool, path: str | Path = RESULTS):
     with contextlib.redirect_stdout(Tee()):
         yield
     if enabled:
-        argv, i = list(sys.argv), sys.argv.index("--record") if "--record" in sys.argv else -1
-        if i >= 0:  # the flag, and its value where it takes one (``--record NAME``)
+        argv = list(sys.argv)
+        if "--record" in argv:  # the flag, and its value where it takes one (``--record NAME``)
+            i = argv.index("--record")
             del argv[i : i + (2 if argv[i + 1 : i + 2] == [name] else 1)]
         record(name, buf.getvalue().rstrip("\n"), shlex.join([".venv/bin/python", *argv]), path)
         print(f"recorded block '{name}' in {path}")

@@ -36,18 +36,14 @@ def split(num_envs: int, k: int) -> list[int]:
     return [num_envs // k + (i < num_envs % k) for i in range(k)]
 
 
-class MultiRobotTwinEnv:
-    checkpoint_anytime = True
-    torch_native = True
+class _MultiRobotEnv:
+    """What both multi-robot vector envs share: ``sizes`` envs per robot in row blocks ``bounds``, the
+    robot-agnostic spaces, an all-or-nothing restore and close. A subclass builds ``self.envs`` (one
+    vector env per robot, ``sizes`` long) and then calls :meth:`_share`."""
 
-    def __init__(self, specs: list[robots.RobotSpec], priors: list[StructuralPrior], num_envs: int,
-                 config: TaskConfig | None = None, device: str = "cpu"):  # fmt: skip
-        self.sizes = split(num_envs, len(specs))
-        self.envs = [KinematicTrackingVectorEnv(s, e, device, config) for s, e in zip(specs, self.sizes)]
+    def _share(self, specs: list[robots.RobotSpec], num_envs: int) -> None:
         self.names = [s.name for s in specs]
-        self.tables = [RobotTable(p, env.layout, env.a_max, env.arm) for p, env in zip(priors, self.envs)]
-        self.num_envs, self.cfg, self.device = num_envs, self.envs[0].cfg, self.envs[0].device
-        self.robot_index = torch.repeat_interleave(torch.arange(len(specs)), torch.tensor(self.sizes))
+        self.num_envs, self.cfg = num_envs, self.envs[0].cfg
         self.bounds = np.cumsum([0, *self.sizes])
         self.layout = universal_layout()
         self.a_max, self.n = 1.0, MAX_JOINTS
@@ -56,6 +52,35 @@ class MultiRobotTwinEnv:
 
     def _rows(self, k: int) -> slice:
         return slice(int(self.bounds[k]), int(self.bounds[k + 1]))
+
+    def _load_parts(self, parts: list[dict]) -> None:
+        """Each robot's env loads its part; when one refuses, every robot goes back to where it was."""
+        backups = [env.state_dict() for env in self.envs]
+        try:
+            for env, part in zip(self.envs, parts):
+                env.load_state_dict(part)
+        except I.StructPriorError:
+            for env, b in zip(self.envs, backups):
+                env.load_state_dict(b)
+            raise
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+class MultiRobotTwinEnv(_MultiRobotEnv):
+    checkpoint_anytime = True
+    torch_native = True
+
+    def __init__(self, specs: list[robots.RobotSpec], priors: list[StructuralPrior], num_envs: int,
+                 config: TaskConfig | None = None, device: str = "cpu"):  # fmt: skip
+        self.sizes = split(num_envs, len(specs))
+        self.envs = [KinematicTrackingVectorEnv(s, e, device, config) for s, e in zip(specs, self.sizes)]
+        self._share(specs, num_envs)
+        self.tables = [RobotTable(p, env.layout, env.a_max, env.arm) for p, env in zip(priors, self.envs)]
+        self.device = self.envs[0].device
+        self.robot_index = torch.repeat_interleave(torch.arange(len(specs)), torch.tensor(self.sizes))
 
     def _universal(self, parts: list[torch.Tensor]) -> torch.Tensor:
         return torch.cat([tab.encode(o) for tab, o in zip(self.tables, parts)])
@@ -97,22 +122,10 @@ class MultiRobotTwinEnv:
         missing = [k for k in SHARED if not isinstance(d.get(k), torch.Tensor) or d[k].shape[:1] != (self.num_envs,)]
         if missing:
             raise I.StructPriorError(f"saved env state {missing[0]} is missing or not {self.num_envs} envs long")
-        parts = [{k: d[k][self._rows(i)] for k in SHARED} | dict(sub) for i, sub in enumerate(d["robots"])]
-        backups = [env.state_dict() for env in self.envs]
-        try:
-            for env, part in zip(self.envs, parts):
-                env.load_state_dict(part)
-        except I.StructPriorError:
-            for env, b in zip(self.envs, backups):  # all or nothing
-                env.load_state_dict(b)
-            raise
-
-    def close(self) -> None:
-        for env in self.envs:
-            env.close()
+        self._load_parts([{k: d[k][self._rows(i)] for k in SHARED} | dict(sub) for i, sub in enumerate(d["robots"])])
 
 
-class MultiRobotPyBulletEnv:
+class MultiRobotPyBulletEnv(_MultiRobotEnv):
     """K robots' PyBullet envs in one vector env, for TD3 on real dynamics (``train --robot a,b,c
     --actor ugt --sim pybullet``).
 
@@ -147,17 +160,8 @@ class MultiRobotPyBulletEnv:
         except BaseException:
             self.close()  # the robots already connected to PyBullet
             raise
-        self.names = [s.name for s in specs]
-        self.num_envs, self.cfg = num_envs, self.envs[0].cfg
+        self._share(specs, num_envs)
         self.robot_index = np.repeat(np.arange(len(specs)), self.sizes)
-        self.bounds = np.cumsum([0, *self.sizes])
-        self.layout = universal_layout()
-        self.a_max, self.n = 1.0, MAX_JOINTS
-        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (MAX_JOINTS,), dtype=np.float32)
-        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (self.layout.dim,), dtype=np.float32)
-
-    def _rows(self, k: int) -> slice:
-        return slice(int(self.bounds[k]), int(self.bounds[k + 1]))
 
     def _universal(self, parts: list[np.ndarray]) -> np.ndarray:
         with torch.no_grad():
@@ -179,7 +183,9 @@ class MultiRobotPyBulletEnv:
         if type(a) is not np.ndarray or a.dtype.kind != "f":
             a = I.real_array(actions, "actions")
         if a.shape != (self.num_envs, MAX_JOINTS):
-            raise I.shape_error("actions", (self.num_envs, MAX_JOINTS), a.shape, "one row of M normalised actions per env")
+            raise I.shape_error(
+                "actions", (self.num_envs, MAX_JOINTS), a.shape, "one row of M normalised actions per env"
+            )
         outs = []
         for k, (env, tab) in enumerate(zip(self.envs, self.tables)):
             joint_v = tab.decode(torch.as_tensor(a[self._rows(k)], dtype=torch.float64)).numpy()
@@ -196,15 +202,4 @@ class MultiRobotPyBulletEnv:
         parts = d.get("robots") if isinstance(d, dict) else None
         if not isinstance(parts, list) or len(parts) != len(self.envs):
             raise I.StructPriorError(f"saved env state is not a {len(self.envs)}-robot PyBullet env's state_dict()")
-        backups = [env.state_dict() for env in self.envs]
-        try:
-            for env, part in zip(self.envs, parts):
-                env.load_state_dict(part)
-        except I.StructPriorError:
-            for env, b in zip(self.envs, backups):  # all or nothing
-                env.load_state_dict(b)
-            raise
-
-    def close(self) -> None:
-        for env in self.envs:
-            env.close()
+        self._load_parts(parts)

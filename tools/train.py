@@ -495,8 +495,11 @@ def parser() -> argparse.ArgumentParser:
                    help="td3 (default) or shac: analytic gradients through the kinematic twin (method §9)")  # fmt: skip
     p.add_argument("--init-from", metavar="RUN", help="start the actor from RUN's checkpoint (same actor and robot)")
     p.add_argument("--minutes", type=float, help="end this session after M training minutes, with a checkpoint")
-    p.add_argument("--sim", choices=list(SIMS), default=None, help="training simulator (default pybullet; kinematic for --algo shac and --actor ugt)")
-    p.add_argument("--num-envs", type=int, help="envs stepped together (twin copies or PyBullet envs; default 1, one per arm for several arms in PyBullet)")
+    p.add_argument("--sim", choices=list(SIMS), default=None,
+                   help="training simulator (default pybullet; kinematic for --algo shac and --actor ugt)")  # fmt: skip
+    p.add_argument("--num-envs", type=int,
+                   help="envs stepped together (twin copies or PyBullet envs; default 1, one per arm "
+                        "for several arms in PyBullet)")  # fmt: skip
     p.add_argument(
         "--threads", type=int, help="torch CPU threads (default: 1 on machines with ≤ 2 cores, else torch's default)"
     )
