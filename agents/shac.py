@@ -78,6 +78,8 @@ class SHACConfig:
     bootstrap_grad: float = 1.0  # scale of the gradient through V'(s_end) into the actions [1]
     policy_feedback_grad: bool = False  # also backpropagate through the actor's input s_t [true]
     stagger: bool = True  # desynchronise the envs' episodes at the first window (SHAC.stagger) [no]
+    # implementation (the same gradient either way, up to float rounding)
+    batched_actor_grad: bool = True  # the actor's backward once over the window's h·E states (_backward_batched)
 
     def __post_init__(self):
         check_fields(self, SHAC_RANGES, "shac.")
@@ -117,7 +119,7 @@ SHAC_RANGES = {
     "preact_reg": NON_NEGATIVE,
     "bootstrap_grad": Range(0, 1),
 }
-_FLAGS = {"betas", "obs_norm", "stagger", "policy_feedback_grad"}
+_FLAGS = {"betas", "obs_norm", "stagger", "policy_feedback_grad", "batched_actor_grad"}
 assert set(SHAC_RANGES) | _FLAGS == {f.name for f in fields(SHACConfig)}, "every number needs a range"
 
 
@@ -181,18 +183,40 @@ class SHAC:
         self.ep_return = None  # (E,) undiscounted return of each env's running episode (for stats)
 
     # --- acting -----------------------------------------------------------------------------------
-    def act(self, s: torch.Tensor, noise: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """The actor's action (with the graph), with reparameterised noise before the tanh when
-        ``noise_std`` > 0; also u (None for an actor without ``preact``)."""
-        sigma = self.cfg.noise_std if noise else 0.0
+    def act(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+        """(a, u, ε): the actor's action (with the graph unless under no_grad), reparameterised noise
+        before the tanh when ``noise_std`` > 0; u (None for an actor without ``preact``); the noise
+        ε drawn (None without noise), so the same action can be recomputed from (s, ε)."""
+        sigma = self.cfg.noise_std
+        base = self.actor.preact(s) if hasattr(self.actor, "preact") else self.actor(s)
+        eps = self._randn(base.shape) if sigma else None
+        return self._squash(base, eps), (base if hasattr(self.actor, "preact") else None), eps
+
+    def _squash(self, base: torch.Tensor, eps: torch.Tensor | None) -> torch.Tensor:
+        """a from the actor's output and ε: a_max tanh(u + σε), or clip(π(s) + σ a_max ε) for an
+        actor without ``preact``."""
+        sigma = self.cfg.noise_std
         if hasattr(self.actor, "preact"):
-            u = self.actor.preact(s)
-            z = u if sigma == 0 else u + sigma * self._randn(u.shape)
-            return self.a_max * torch.tanh(z), u
-        a = self.actor(s)
-        if sigma:
-            a = (a + sigma * self.a_max * self._randn(a.shape)).clamp(-self.a_max, self.a_max)
-        return a, None
+            return self.a_max * torch.tanh(base if eps is None else base + sigma * eps)
+        return base if eps is None else (base + sigma * self.a_max * eps).clamp(-self.a_max, self.a_max)
+
+    def _backward_batched(self, actor_loss: torch.Tensor, leaves: list, obs_buf: torch.Tensor, noise_buf: list) -> None:
+        """The actor's gradient of L_π (+ λ_u mean u²) in two backward passes that give the same
+        gradient as one through the window: first through the twin only, to g_i = ∂L_π/∂a_i for every
+        action of the window (cheap), then the actor's forward again on all h·E window states at
+        once with the same noise, and the vector–Jacobian product Σ_i g_i · ∂a_i/∂θ. Exact because,
+        with ``policy_feedback_grad`` off, θ reaches L_π only through the actions; the gain is that
+        one batched actor pass costs less than h small ones (GT at E = 16, h = 8: 43 vs 71 ms)."""
+        cfg = self.cfg
+        g = torch.autograd.grad(actor_loss, leaves, allow_unused=True)
+        g = torch.stack([torch.zeros_like(a) if gi is None else gi for gi, a in zip(g, leaves)])
+        s = obs_buf.reshape(-1, obs_buf.shape[-1])
+        base = self.actor.preact(s) if hasattr(self.actor, "preact") else self.actor(s)
+        eps = torch.stack(noise_buf).reshape(base.shape) if noise_buf[0] is not None else None
+        surrogate = (self._squash(base, eps) * g.reshape(base.shape)).sum()
+        if cfg.preact_reg and hasattr(self.actor, "preact"):
+            surrogate = surrogate + cfg.preact_reg * (base * base).mean()  # = the mean over steps of mean u²
+        surrogate.backward()
 
     def _randn(self, shape) -> torch.Tensor:
         return torch.randn(shape, generator=self.gen, device=self.device)
@@ -229,13 +253,22 @@ class SHAC:
         total = torch.zeros((), device=dev)
         preact_sq, finished, u_abs = torch.zeros((), device=dev), [], []
 
+        batched = cfg.batched_actor_grad and not cfg.policy_feedback_grad
+        leaves, noise_buf = [], []  # the batched path: the actions as leaves, the noise drawn for them
         for i in range(h):
             obs_buf[i] = obs.detach()
             valid = ~autoreset
-            a, u = self.act(obs if cfg.policy_feedback_grad else obs.detach())
+            if batched:  # act without a graph; the actor's backward runs once, batched, below
+                with torch.no_grad():
+                    a, u, eps = self.act(obs)
+                a = a.requires_grad_(True)
+                leaves.append(a)
+                noise_buf.append(eps)
+            else:
+                a, u, _ = self.act(obs if cfg.policy_feedback_grad else obs.detach())
             if u is not None:
                 u_abs.append(u.detach().abs().median())
-                if cfg.preact_reg:
+                if cfg.preact_reg and not batched:
                     preact_sq = preact_sq + (u * u).mean()
             obs, r, term, trunc, _ = env.step(a)
             obs = obs.to(dev, torch.float32)
@@ -268,9 +301,12 @@ class SHAC:
             autoreset = done
 
         actor_loss = -total / (h * E)
-        loss = actor_loss + (cfg.preact_reg * preact_sq / h if cfg.preact_reg else 0.0)
         self.actor_opt.zero_grad(set_to_none=True)
-        loss.backward()
+        if batched:
+            self._backward_batched(actor_loss, leaves, obs_buf, noise_buf)
+        else:
+            loss = actor_loss + (cfg.preact_reg * preact_sq / h if cfg.preact_reg else 0.0)
+            loss.backward()
         grad_norm = nn.utils.clip_grad_norm_(self.actor_params, cfg.grad_clip)
         if torch.isfinite(grad_norm):
             self.actor_opt.step()

@@ -67,6 +67,23 @@ def test_window_return_gradient_matches_finite_differences():
     assert checked >= 6  # most of the checked derivatives are not trivially zero
 
 
+@pytest.mark.parametrize("kind", ["mlp", "gt"])
+def test_batched_actor_backward_gives_the_window_gradient(kind):
+    """batched_actor_grad (the actor's backward once over the window's states, after a backward
+    through the twin to the actions) gives the gradient of one backward through the whole window,
+    across an episode end, with the pre-tanh penalty and the noise on."""
+    cfg = replace(TINY, horizon=6, preact_reg=0.05, noise_std=0.3)
+    grads = []
+    for batched in (False, True):
+        env, agent = setup(kind=kind, E=3, cfg=replace(cfg, batched_actor_grad=batched), episode_steps=4)
+        stats = agent.learn(env)
+        assert stats["episodes"] >= 1  # the window crossed an episode end
+        grads.append([p.grad.clone() for p in agent.actor.parameters()])
+    assert sum(float(g.abs().sum()) for g in grads[0]) > 0
+    for g0, g1 in zip(*grads):
+        torch.testing.assert_close(g1, g0, rtol=1e-4, atol=1e-7)
+
+
 @pytest.mark.parametrize("kind", ["mlp", "gnn", "transformer", "gt"])
 def test_one_learn_call_changes_every_actor(kind):
     env, agent = setup(kind=kind)
