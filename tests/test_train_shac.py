@@ -43,6 +43,20 @@ def test_shac_run_logs_checkpoints_and_evaluates_in_pybullet(tmp_path, capsys):
     assert "rmse" in capsys.readouterr().out
 
 
+def test_a_run_without_critic_fit_logs_strict_json(tmp_path):
+    """critic_iterations = 0 (no value fit) leaves critic_loss out of episodes.jsonl instead of
+    writing NaN, which strict JSON readers refuse."""
+    run = tmp_path / "nocritic"
+    argv = ["--actor", "mlp", "--device", "cpu", "--out", str(run), *SHAC, "--steps", "640", "--eval-every", "100000"]
+    assert train_main([*argv, "--set", "shac.critic_iterations=0", "--set", "shac.bootstrap_grad=0"]) == 0
+
+    def refuse(name):
+        raise ValueError(name)
+
+    episodes = [json.loads(x, parse_constant=refuse) for x in (run / "episodes.jsonl").read_text().splitlines()]
+    assert episodes and all("critic_loss" not in e and "actor_loss" in e for e in episodes)
+
+
 def test_killed_shac_run_resumes_to_identical_weights(tmp_path):
     common = ["--actor", "mlp", *SHAC, "--steps", "2048", "--eval-every", "1024", "--checkpoint-every", "512"]
     ref, killed = kill_and_resume(tmp_path, common, kill_after=512, total=2048)
