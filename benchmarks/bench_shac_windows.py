@@ -1,11 +1,11 @@
 """Cheaper SHAC windows against the time to the goal, beside TD3: GT on the iiwa tracking task (issue 13).
 
-    .venv/bin/python benchmarks/bench_shac_windows.py [--configs h16 h8 h8_c2 h8_c2_lr h4_e32_c2 td3_pybullet]
-        [--seeds 0 1 2] [--minutes 0.25] [--eval-every 1024] [--out runs/shac_windows] [--record NAME]
+    .venv/bin/python benchmarks/bench_shac_windows.py [--configs NAME ...] [--seeds 0 1 2] [--minutes 0.25]
+        [--eval-every 1024] [--out runs/shac_windows] [--record NAME]
     .venv/bin/python benchmarks/bench_shac_windows.py --table-only --out runs/shac_windows
 
 A SHAC window costs one differentiable rollout of h steps for E envs plus ``critic_iterations``
-passes of the value fit (method §10). Shorter windows and fewer critic passes give more actor
+passes of the value fit (method §9). Shorter windows and fewer critic passes give more actor
 updates per second; this measures whether that reaches the goal (held-out PyBullet success ≥ 0.9
 and RMSE ≤ 2 cm) sooner. Each run is one ``train --algo shac`` process (quick preset, one torch
 thread, one after the other), evaluated on the 10 held-out targets every ``--eval-every`` steps
@@ -24,6 +24,8 @@ from bench_algos import GOAL_RMSE, GOAL_SUCCESS, first_goal, metrics, train
 from results import recorded
 
 SHAC = ["--algo", "shac"]
+H8B0 = ["--set", "shac.horizon=8", "--set", "shac.critic_iterations=0", "--set", "shac.bootstrap_grad=0"]
+H8C2 = ["--set", "shac.horizon=8", "--set", "shac.critic_iterations=2"]
 # name: (label, train flags, evaluation interval or None for --eval-every, minutes or None for --minutes)
 CONFIGS = {
     "h16": ("SHAC defaults (h 16, 8 critic passes, E 16)", SHAC, None, None),
@@ -36,9 +38,31 @@ CONFIGS = {
     "h4_e32_c2": ("SHAC h 4, E 32, 2 passes",
                   [*SHAC, "--num-envs", "32", "--set", "shac.horizon=4", "--set", "shac.critic_iterations=2"],
                   None, None),
-    # the baseline: ttg_fine_eval's fastest TD3 (PyBullet, one env), evaluated every 250 steps (~5 s)
+    "h8_c2_n05": ("SHAC h 8, 2 passes, noise σ 0.05", [*SHAC, *H8C2, "--set", "shac.noise_std=0.05"], None, None),
+    "h8_c2_n0": ("SHAC h 8, 2 passes, no noise", [*SHAC, *H8C2, "--set", "shac.noise_std=0"], None, None),
+    "h8_c2_e32": ("SHAC h 8, 2 passes, E 32", [*SHAC, *H8C2, "--num-envs", "32"], None, None),
+    # no value bootstrap in the actor's gradient (tracking rewards are local), so no critic fit either
+    "h8_b0": ("SHAC h 8, no bootstrap, no critic fit", [*SHAC, *H8B0], None, None),
+    "h4_b0": ("SHAC h 4, no bootstrap, no critic fit", [*SHAC, *H8B0, "--set", "shac.horizon=4"], None, None),
+    "h8_b0_lr": ("SHAC h 8, no bootstrap, actor_lr 1e-3", [*SHAC, *H8B0, "--set", "shac.actor_lr=1e-3"], None, None),
+    "h16_b0": ("SHAC h 16, no bootstrap, no critic fit", [*SHAC, *H8B0, "--set", "shac.horizon=16"], None, None),
+    "h4_b0_e32": ("SHAC h 4, no bootstrap, E 32", [*SHAC, *H8B0, "--set", "shac.horizon=4", "--num-envs", "32"],
+                  None, None),
+    "h8_b0_n01": ("SHAC h 8, no bootstrap, noise σ 0.1", [*SHAC, *H8B0, "--set", "shac.noise_std=0.1"], None, None),
+    "h8_b0_b9": ("SHAC h 8, no bootstrap, Adam β (0.9, 0.999)", [*SHAC, *H8B0, "--set", "shac.betas=[0.9,0.999]"],
+                 None, None),
+    "h8_b0_lr3": ("SHAC h 8, no bootstrap, actor_lr 3e-4", [*SHAC, *H8B0, "--set", "shac.actor_lr=3e-4"], None, None),
+    "h8_b0_lr2": ("SHAC h 8, no bootstrap, actor_lr 2e-4", [*SHAC, *H8B0, "--set", "shac.actor_lr=2e-4"], None, None),
+    "h4_b0_lr3": ("SHAC h 4, no bootstrap, actor_lr 3e-4",
+                  [*SHAC, *H8B0, "--set", "shac.horizon=4", "--set", "shac.actor_lr=3e-4"], None, None),
+    "h8_b0_d12k": ("SHAC h 8, no bootstrap, lr decay over 12k steps", [*SHAC, *H8B0, "--steps", "12000"], None, None),
+    "h8_b0_lr1": ("SHAC h 8, no bootstrap, actor_lr 1e-4", [*SHAC, *H8B0, "--set", "shac.actor_lr=1e-4"], None, None),
+    # the baseline: ttg_fine_eval's fastest TD3 (PyBullet, one env), evaluated every 250 steps
     "td3_pybullet": ("TD3 in PyBullet, 1 env (eval / 250 steps)", ["--sim", "pybullet", "--steps", "100000000"],
                      250, 0.75),
+    # the same, evaluated every 80 steps: ~1.5 s of training once its updates start (250 steps were ~4.7 s)
+    "td3_pybullet_fine": ("TD3 in PyBullet, 1 env (eval / 80 steps)", ["--sim", "pybullet", "--steps", "100000000"],
+                          80, 0.75),
 }  # fmt: skip
 
 
@@ -54,22 +78,23 @@ def _median(xs: list[float | None]) -> float | None:
 
 def table(out: Path, configs: list[str], seeds: list[int]) -> str:
     fmt = lambda s: "—" if s is None else f"{s:.1f}"  # noqa: E731
-    lines = [f"training seconds to held-out success ≥ {GOAL_SUCCESS:.0%} (to 90 %) and to that with RMSE ≤ "
-             f"{1000 * GOAL_RMSE:.0f} mm (to goal); — = not within the budget; median over the seeds that got there",
-             f"{'config':<44}{'steps/s':>8}{'to 90 %: per seed':>22}{'median':>8}{'to goal: per seed':>22}"
-             f"{'median':>8}{'final mm':>10}"]  # fmt: skip
+    rows = []
     for name in configs:
-        runs = [metrics(out / f"{name}_seed{s}") for s in seeds]
-        runs = [r for r in runs if r]
-        if not runs:
-            continue
-        t90 = [seconds(r, goal=False) for r in runs]
-        tg = [seconds(r, goal=True) for r in runs]
-        rate = statistics.median(r[-1]["step"] / r[-1]["train_s"] for r in runs)
-        final = statistics.median(1000 * r[-1]["rmse"] for r in runs)
-        lines.append(f"{CONFIGS[name][0]:<44}{rate:>8.0f}{' / '.join(map(fmt, t90)):>22}{fmt(_median(t90)):>8}"
-                     f"{' / '.join(map(fmt, tg)):>22}{fmt(_median(tg)):>8}{final:>10.1f}")  # fmt: skip
-    return "\n".join(lines)
+        runs = [r for r in (metrics(out / f"{name}_seed{s}") for s in seeds) if r]
+        if runs:
+            t90 = [seconds(r, goal=False) for r in runs]
+            tg = [seconds(r, goal=True) for r in runs]
+            rate = statistics.median(r[-1]["step"] / r[-1]["train_s"] for r in runs)
+            final = statistics.median(1000 * r[-1]["rmse"] for r in runs)
+            rows.append((CONFIGS[name][0], f"{rate:.0f}", " / ".join(map(fmt, t90)), fmt(_median(t90)),
+                         " / ".join(map(fmt, tg)), fmt(_median(tg)), f"{final:.1f}"))  # fmt: skip
+    head = ("config", "steps/s", "to 90 %: per seed", "median", "to goal: per seed", "median", "final mm")
+    width = [max(len(c) for c in col) + 2 for col in zip(head, *rows)]
+    line = lambda cells: cells[0].ljust(width[0]) + "".join(c.rjust(w) for c, w in zip(cells[1:], width[1:]))  # noqa: E731
+    return "\n".join([
+        f"training seconds to held-out success ≥ {GOAL_SUCCESS:.0%} (to 90 %) and to that with RMSE ≤ "
+        f"{1000 * GOAL_RMSE:.0f} mm (to goal); — = not within the budget; median over the seeds that got there",
+        line(head), *map(line, rows)])  # fmt: skip
 
 
 def main() -> None:
