@@ -25,6 +25,7 @@ from results import recorded
 
 SHAC = ["--algo", "shac"]
 H8B0 = ["--set", "shac.horizon=8", "--set", "shac.critic_iterations=0", "--set", "shac.bootstrap_grad=0"]
+LR2 = ["--set", "shac.actor_lr=2e-4"]
 H8C2 = ["--set", "shac.horizon=8", "--set", "shac.critic_iterations=2"]
 # name: (label, train flags, evaluation interval or None for --eval-every, minutes or None for --minutes)
 CONFIGS = {
@@ -57,6 +58,10 @@ CONFIGS = {
                   [*SHAC, *H8B0, "--set", "shac.horizon=4", "--set", "shac.actor_lr=3e-4"], None, None),
     "h8_b0_d12k": ("SHAC h 8, no bootstrap, lr decay over 12k steps", [*SHAC, *H8B0, "--steps", "12000"], None, None),
     "h8_b0_lr1": ("SHAC h 8, no bootstrap, actor_lr 1e-4", [*SHAC, *H8B0, "--set", "shac.actor_lr=1e-4"], None, None),
+    "h8_b0_lr2_clip": ("SHAC h 8, no bootstrap, lr 2e-4, grad clip 100", [*SHAC, *H8B0, *LR2, "--set", "shac.grad_clip=100"],
+                       None, None),
+    "h8_b0_lr2_n03": ("SHAC h 8, no bootstrap, lr 2e-4, noise σ 0.3", [*SHAC, *H8B0, *LR2, "--set", "shac.noise_std=0.3"],
+                      None, None),
     # the baseline: ttg_fine_eval's fastest TD3 (PyBullet, one env), evaluated every 250 steps
     "td3_pybullet": ("TD3 in PyBullet, 1 env (eval / 250 steps)", ["--sim", "pybullet", "--steps", "100000000"],
                      250, 0.75),
