@@ -5,11 +5,12 @@
     .venv/bin/python benchmarks/bench_shac_windows.py --table-only --out runs/shac_windows
 
 A SHAC window costs one differentiable rollout of h steps for E envs plus ``critic_iterations``
-passes of the value fit (method §9). Shorter windows and fewer critic passes give more actor
+passes of the value fit (method §9); the ``*_b0`` configurations drop the value (no bootstrap, no
+fit: the tracking recipe of method §9). Shorter windows and fewer critic passes give more actor
 updates per second; this measures whether that reaches the goal (held-out PyBullet success ≥ 0.9
 and RMSE ≤ 2 cm) sooner. Each run is one ``train --algo shac`` process (quick preset, one torch
 thread, one after the other), evaluated on the 10 held-out targets every ``--eval-every`` steps
-(the TD3 baseline: ``--sim pybullet``, 0.75 min, evaluated every 250 steps); times are
+(the TD3 baselines: ``--sim pybullet``, 0.75 min, evaluated every 250 or 80 steps); times are
 ``train_s`` (evaluations excluded) at the first evaluation that meets each threshold.
 """
 
@@ -58,10 +59,10 @@ CONFIGS = {
                   [*SHAC, *H8B0, "--set", "shac.horizon=4", "--set", "shac.actor_lr=3e-4"], None, None),
     "h8_b0_d12k": ("SHAC h 8, no bootstrap, lr decay over 12k steps", [*SHAC, *H8B0, "--steps", "12000"], None, None),
     "h8_b0_lr1": ("SHAC h 8, no bootstrap, actor_lr 1e-4", [*SHAC, *H8B0, "--set", "shac.actor_lr=1e-4"], None, None),
-    "h8_b0_lr2_clip": ("SHAC h 8, no bootstrap, lr 2e-4, grad clip 100", [*SHAC, *H8B0, *LR2, "--set", "shac.grad_clip=100"],
-                       None, None),
-    "h8_b0_lr2_n03": ("SHAC h 8, no bootstrap, lr 2e-4, noise σ 0.3", [*SHAC, *H8B0, *LR2, "--set", "shac.noise_std=0.3"],
-                      None, None),
+    "h8_b0_lr2_clip": ("SHAC h 8, no bootstrap, lr 2e-4, grad clip 100",
+                       [*SHAC, *H8B0, *LR2, "--set", "shac.grad_clip=100"], None, None),
+    "h8_b0_lr2_n03": ("SHAC h 8, no bootstrap, lr 2e-4, noise σ 0.3",
+                      [*SHAC, *H8B0, *LR2, "--set", "shac.noise_std=0.3"], None, None),
     # the baseline: ttg_fine_eval's fastest TD3 (PyBullet, one env), evaluated every 250 steps
     "td3_pybullet": ("TD3 in PyBullet, 1 env (eval / 250 steps)", ["--sim", "pybullet", "--steps", "100000000"],
                      250, 0.75),
@@ -69,6 +70,10 @@ CONFIGS = {
     "td3_pybullet_fine": ("TD3 in PyBullet, 1 env (eval / 80 steps)", ["--sim", "pybullet", "--steps", "100000000"],
                           80, 0.75),
 }  # fmt: skip
+
+
+# the comparison of RESULTS.md shac_no_value: the tracking recipe, the best critic window, the defaults, TD3
+DEFAULT = ("h8_b0_lr2", "h8_c2", "h16", "td3_pybullet_fine")
 
 
 def seconds(rows: list[dict], goal: bool) -> float | None:
@@ -104,7 +109,13 @@ def table(out: Path, configs: list[str], seeds: list[int]) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=list(CONFIGS))
+    ap.add_argument(
+        "--configs",
+        nargs="+",
+        choices=list(CONFIGS),
+        default=list(DEFAULT),
+        help=f"runs to make (default: {' '.join(DEFAULT)}, RESULTS.md shac_no_value)",
+    )
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--minutes", type=float, default=0.25, help="training minutes per SHAC run")
     ap.add_argument("--eval-every", type=int, default=1024, help="held-out evaluation interval of SHAC runs (steps)")

@@ -51,8 +51,8 @@ from tqdm import tqdm
 
 import robots
 from agents import ACTORS, AGNOSTIC_ACTORS, TD3, ReplayBuffer, TwinCritic, UniversalPolicy, make_actor
-from agents.shac import SHAC
 from agents.policy import ActorPolicy
+from agents.shac import SHAC
 from envs.dls import DLSController
 from envs.evaluation import run_episodes, summarize
 from envs.multi import MultiRobotPyBulletEnv, MultiRobotTwinEnv
