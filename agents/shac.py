@@ -169,6 +169,7 @@ class SHAC:
         self.cfg = cfg = cfg or SHACConfig()
         self.device = torch.device(device)
         self.actor = actor.to(self.device)
+        self.has_preact = hasattr(actor, "preact")  # tanh-bounded: the noise and λ_u act on u
         self.a_max = float(actor.a_max)
         self.critic = ValueCritic(obs_dim, cfg.critic_hidden).to(self.device)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
@@ -187,16 +188,19 @@ class SHAC:
         """(a, u, ε): the actor's action (with the graph unless under no_grad), reparameterised noise
         before the tanh when ``noise_std`` > 0; u (None for an actor without ``preact``); the noise
         ε drawn (None without noise), so the same action can be recomputed from (s, ε)."""
-        sigma = self.cfg.noise_std
-        base = self.actor.preact(s) if hasattr(self.actor, "preact") else self.actor(s)
-        eps = self._randn(base.shape) if sigma else None
-        return self._squash(base, eps), (base if hasattr(self.actor, "preact") else None), eps
+        base = self._base(s)
+        eps = self._randn(base.shape) if self.cfg.noise_std else None
+        return self._squash(base, eps), (base if self.has_preact else None), eps
+
+    def _base(self, s: torch.Tensor) -> torch.Tensor:
+        """What the noise is added to: u(s) for a tanh-bounded actor, else the action π(s)."""
+        return self.actor.preact(s) if self.has_preact else self.actor(s)
 
     def _squash(self, base: torch.Tensor, eps: torch.Tensor | None) -> torch.Tensor:
         """a from the actor's output and ε: a_max tanh(u + σε), or clip(π(s) + σ a_max ε) for an
         actor without ``preact``."""
         sigma = self.cfg.noise_std
-        if hasattr(self.actor, "preact"):
+        if self.has_preact:
             return self.a_max * torch.tanh(base if eps is None else base + sigma * eps)
         return base if eps is None else (base + sigma * self.a_max * eps).clamp(-self.a_max, self.a_max)
 
@@ -211,10 +215,10 @@ class SHAC:
         g = torch.autograd.grad(actor_loss, leaves, allow_unused=True)
         g = torch.stack([torch.zeros_like(a) if gi is None else gi for gi, a in zip(g, leaves)])
         s = obs_buf.reshape(-1, obs_buf.shape[-1])
-        base = self.actor.preact(s) if hasattr(self.actor, "preact") else self.actor(s)
+        base = self._base(s)
         eps = torch.stack(noise_buf).reshape(base.shape) if noise_buf[0] is not None else None
         surrogate = (self._squash(base, eps) * g.reshape(base.shape)).sum()
-        if cfg.preact_reg and hasattr(self.actor, "preact"):
+        if cfg.preact_reg and self.has_preact:
             surrogate = surrogate + cfg.preact_reg * (base * base).mean()  # = the mean over steps of mean u²
         surrogate.backward()
 
@@ -323,7 +327,6 @@ class SHAC:
         valid_n = valid_buf.sum().clamp_min(1)
         stats = {
             "actor_loss": float(actor_loss.detach()),
-            "critic_loss": critic_loss,
             "grad_norm": float(grad_norm),
             "reward": float((rew_buf * valid_buf).sum() / valid_n) / cfg.reward_scale,
             "value": float(y_fit.mean()) if len(y_fit) else math.nan,
@@ -331,6 +334,8 @@ class SHAC:
             "actor_lr": lr_a,
             "critic_lr": lr_c,
         }
+        if critic_loss is not None:  # no fit, no loss: left out rather than NaN in the logs
+            stats["critic_loss"] = critic_loss
         if u_abs:  # the saturation monitor (as TD3's): median |u|, saturated past ~3
             stats["preact_abs"] = float(torch.stack(u_abs).median())
         if finished:
@@ -375,11 +380,12 @@ class SHAC:
             nxt = G[i]
         return G
 
-    def fit_critic(self, s: torch.Tensor, y: torch.Tensor, norm) -> float:
-        """``critic_iterations`` passes of minibatch MSE regression; the last pass's mean loss."""
+    def fit_critic(self, s: torch.Tensor, y: torch.Tensor, norm) -> float | None:
+        """``critic_iterations`` passes of minibatch MSE regression; the last pass's mean loss, None
+        when nothing was fitted (no passes, or no valid transition in the window)."""
         cfg, n = self.cfg, len(y)
         if n == 0 or cfg.critic_iterations == 0:
-            return math.nan
+            return None
         bs = max(1, math.ceil(n / cfg.critic_batches))
         last = math.nan
         for _ in range(cfg.critic_iterations):

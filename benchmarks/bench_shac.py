@@ -145,7 +145,7 @@ def train_one(args, actor_kind: str, cfg: SHACConfig, spec, prior, task, eval_en
             print(
                 f"  [{train_s / 60:5.2f}/{args.minutes:g} min] steps {agent.env_steps} ({rate:,.0f}/s, ETA {eta:.0f}s) "
                 f"r {st['reward']:+.3f} ret {np.mean(recent) if recent else float('nan'):+.1f} "
-                f"Lπ {st['actor_loss']:+.3f} LV {st['critic_loss']:.3g} |g| {st['grad_norm']:.3g} "
+                f"Lπ {st['actor_loss']:+.3f} LV {st.get('critic_loss', float('nan')):.3g} |g| {st['grad_norm']:.3g} "
                 f"|u| {st.get('preact_abs', float('nan')):.2f}",
                 file=sys.stderr,
                 flush=True,

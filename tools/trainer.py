@@ -37,7 +37,6 @@ session, with a checkpoint, once ``train_s`` of this session passes it.
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from collections.abc import Callable
@@ -513,8 +512,7 @@ class SHACTrainer(Trainer):
         progress = min(self.step / self.cfg.td3.total_steps, 1.0)  # the learning-rate decay's clock
         stats = self.agent.learn(self.env, progress=progress)
         self.step += stats["env_steps"]
-        # a loss that was not computed (no critic fit: critic_iterations = 0) is NaN: left out of the logs
-        self.last_losses = {k: stats[k] for k in SHAC_LOSSES if k in stats and math.isfinite(stats[k])}
+        self.last_losses = {k: stats[k] for k in SHAC_LOSSES if k in stats}
         if stats["episodes"]:
             self.episode += stats["episodes"]
             row = {"step": self.step, "episode": self.episode, "return": stats["return"]}
