@@ -25,38 +25,38 @@ from bench_algos import GOAL_RMSE, GOAL_SUCCESS, first_goal, metrics, train
 from results import recorded
 
 SHAC = ["--algo", "shac"]
-H8B0 = ["--set", "shac.horizon=8", "--set", "shac.critic_iterations=0", "--set", "shac.bootstrap_grad=0"]
+NO_VALUE = ["--set", "shac.critic_iterations=0", "--set", "shac.bootstrap_grad=0"]  # the *_b0 runs
+H4, H8, H16 = (["--set", f"shac.horizon={h}"] for h in (4, 8, 16))
+H8B0, H8C2 = [*H8, *NO_VALUE], [*H8, "--set", "shac.critic_iterations=2"]
 LR2 = ["--set", "shac.actor_lr=2e-4"]
-H8C2 = ["--set", "shac.horizon=8", "--set", "shac.critic_iterations=2"]
 # name: (label, train flags, evaluation interval or None for --eval-every, minutes or None for --minutes)
 CONFIGS = {
     "h16": ("SHAC defaults (h 16, 8 critic passes, E 16)", SHAC, None, None),
-    "h8": ("SHAC h 8", [*SHAC, "--set", "shac.horizon=8"], None, None),
-    "h8_c2": ("SHAC h 8, 2 critic passes", [*SHAC, "--set", "shac.horizon=8", "--set", "shac.critic_iterations=2"],
-              None, None),
+    "h8": ("SHAC h 8", [*SHAC, *H8], None, None),
+    "h8_c2": ("SHAC h 8, 2 critic passes", [*SHAC, *H8C2], None, None),
     "h8_c2_lr": ("SHAC h 8, 2 passes, actor_lr 1e-3",
-                 [*SHAC, "--set", "shac.horizon=8", "--set", "shac.critic_iterations=2", "--set", "shac.actor_lr=1e-3"],
+                 [*SHAC, *H8C2, "--set", "shac.actor_lr=1e-3"],
                  None, None),
     "h4_e32_c2": ("SHAC h 4, E 32, 2 passes",
-                  [*SHAC, "--num-envs", "32", "--set", "shac.horizon=4", "--set", "shac.critic_iterations=2"],
+                  [*SHAC, "--num-envs", "32", *H4, "--set", "shac.critic_iterations=2"],
                   None, None),
     "h8_c2_n05": ("SHAC h 8, 2 passes, noise σ 0.05", [*SHAC, *H8C2, "--set", "shac.noise_std=0.05"], None, None),
     "h8_c2_n0": ("SHAC h 8, 2 passes, no noise", [*SHAC, *H8C2, "--set", "shac.noise_std=0"], None, None),
     "h8_c2_e32": ("SHAC h 8, 2 passes, E 32", [*SHAC, *H8C2, "--num-envs", "32"], None, None),
     # no value bootstrap in the actor's gradient (tracking rewards are local), so no critic fit either
     "h8_b0": ("SHAC h 8, no bootstrap, no critic fit", [*SHAC, *H8B0], None, None),
-    "h4_b0": ("SHAC h 4, no bootstrap, no critic fit", [*SHAC, *H8B0, "--set", "shac.horizon=4"], None, None),
+    "h4_b0": ("SHAC h 4, no bootstrap, no critic fit", [*SHAC, *H4, *NO_VALUE], None, None),
     "h8_b0_lr": ("SHAC h 8, no bootstrap, actor_lr 1e-3", [*SHAC, *H8B0, "--set", "shac.actor_lr=1e-3"], None, None),
-    "h16_b0": ("SHAC h 16, no bootstrap, no critic fit", [*SHAC, *H8B0, "--set", "shac.horizon=16"], None, None),
-    "h4_b0_e32": ("SHAC h 4, no bootstrap, E 32", [*SHAC, *H8B0, "--set", "shac.horizon=4", "--num-envs", "32"],
+    "h16_b0": ("SHAC h 16, no bootstrap, no critic fit", [*SHAC, *H16, *NO_VALUE], None, None),
+    "h4_b0_e32": ("SHAC h 4, no bootstrap, E 32", [*SHAC, *H4, *NO_VALUE, "--num-envs", "32"],
                   None, None),
     "h8_b0_n01": ("SHAC h 8, no bootstrap, noise σ 0.1", [*SHAC, *H8B0, "--set", "shac.noise_std=0.1"], None, None),
     "h8_b0_b9": ("SHAC h 8, no bootstrap, Adam β (0.9, 0.999)", [*SHAC, *H8B0, "--set", "shac.betas=[0.9,0.999]"],
                  None, None),
     "h8_b0_lr3": ("SHAC h 8, no bootstrap, actor_lr 3e-4", [*SHAC, *H8B0, "--set", "shac.actor_lr=3e-4"], None, None),
-    "h8_b0_lr2": ("SHAC h 8, no bootstrap, actor_lr 2e-4", [*SHAC, *H8B0, "--set", "shac.actor_lr=2e-4"], None, None),
+    "h8_b0_lr2": ("SHAC h 8, no bootstrap, actor_lr 2e-4", [*SHAC, *H8B0, *LR2], None, None),
     "h4_b0_lr3": ("SHAC h 4, no bootstrap, actor_lr 3e-4",
-                  [*SHAC, *H8B0, "--set", "shac.horizon=4", "--set", "shac.actor_lr=3e-4"], None, None),
+                  [*SHAC, *H4, *NO_VALUE, "--set", "shac.actor_lr=3e-4"], None, None),
     "h8_b0_d12k": ("SHAC h 8, no bootstrap, lr decay over 12k steps", [*SHAC, *H8B0, "--steps", "12000"], None, None),
     "h8_b0_lr1": ("SHAC h 8, no bootstrap, actor_lr 1e-4", [*SHAC, *H8B0, "--set", "shac.actor_lr=1e-4"], None, None),
     "h8_b0_lr2_clip": ("SHAC h 8, no bootstrap, lr 2e-4, grad clip 100",
@@ -66,7 +66,7 @@ CONFIGS = {
     # the baseline: ttg_fine_eval's fastest TD3 (PyBullet, one env), evaluated every 250 steps
     "td3_pybullet": ("TD3 in PyBullet, 1 env (eval / 250 steps)", ["--sim", "pybullet", "--steps", "100000000"],
                      250, 0.75),
-    # the same, evaluated every 80 steps: ~1.5 s of training once its updates start (250 steps were ~4.7 s)
+    # the same, evaluated every 80 steps: ~2 s of training once its updates start (250 steps were ~4.7 s)
     "td3_pybullet_fine": ("TD3 in PyBullet, 1 env (eval / 80 steps)", ["--sim", "pybullet", "--steps", "100000000"],
                           80, 0.75),
 }  # fmt: skip
