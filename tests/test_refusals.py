@@ -1,0 +1,127 @@
+"""Fast direct tests of refusals and limits that were reached only through full training runs (issue 32):
+a checkpoint whose digest does not match, one holding NaN, of another robot or actor, of an unknown
+version, or not a checkpoint at all; the structural check of a resumed state; the twin's joint limits."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from envs.kinematic_env import KinematicTrackingVectorEnv
+from structprior.errors import StructPriorError
+from tools.checkpoint import SCHEMA, check_like, digest, load_checkpoint, non_finite, save_checkpoint
+
+
+def payload(**extra) -> dict:
+    return {"config": {"robot": "iiwa", "actor": "gt"}, "w": torch.linspace(-1, 1, 6).reshape(2, 3), "k": 3} | extra
+
+
+def test_a_checkpoint_edited_after_saving_is_refused_by_its_digest(tmp_path):
+    p = tmp_path / "checkpoint.pt"
+    save_checkpoint(p, payload())
+    ck = torch.load(p, weights_only=True)
+    ck["w"][0, 0] = 0.5  # a plausible value: only the digest can tell
+    torch.save(ck, p)
+    with pytest.raises(StructPriorError, match="do not match their sha256 digest"):
+        load_checkpoint(p)
+    ck["digest"] = {"sha256": digest(ck)}  # re-signed, it loads
+    torch.save(ck, p)
+    assert float(load_checkpoint(tmp_path)["w"][0, 0]) == 0.5
+
+
+def test_a_version_3_checkpoint_without_a_digest_is_refused_and_version_2_is_read(tmp_path):
+    p = tmp_path / "checkpoint.pt"
+    ck = payload() | {"schema": SCHEMA, "version": 3}
+    torch.save(ck, p)
+    with pytest.raises(StructPriorError, match="has no digest"):
+        load_checkpoint(p)
+    torch.save(ck | {"version": 2}, p)  # before digests: content checks only
+    assert load_checkpoint(p)["k"] == 3
+    torch.save(ck | {"version": 4}, p)
+    with pytest.raises(StructPriorError, match="schema version 4"):
+        load_checkpoint(p)
+    torch.save({"schema": "other", "version": 3}, p)
+    with pytest.raises(StructPriorError, match="not a structprior checkpoint"):
+        load_checkpoint(p)
+
+
+def test_a_checkpoint_holding_nan_is_refused_naming_the_tensor(tmp_path):
+    save_checkpoint(tmp_path / "checkpoint.pt", payload(agent={"actor": {"b": torch.tensor([0.0, float("nan")])}}))
+    with pytest.raises(StructPriorError, match=r"NaN or infinite values \(agent\.actor\.b\)"):
+        load_checkpoint(tmp_path)
+
+
+def test_robot_actor_and_config_checks(tmp_path):
+    save_checkpoint(tmp_path / "checkpoint.pt", payload())
+    assert load_checkpoint(tmp_path, robot="iiwa", actor="gt")["k"] == 3
+    with pytest.raises(StructPriorError, match="robot 'iiwa', not 'panda'"):
+        load_checkpoint(tmp_path, robot="panda")
+    with pytest.raises(StructPriorError, match="actor 'gt', not 'mlp'"):
+        load_checkpoint(tmp_path, actor="mlp")
+    save_checkpoint(tmp_path / "checkpoint.pt", payload(config={"robot": "iiwa", "actor": 3}))
+    with pytest.raises(StructPriorError, match="no valid run config"):
+        load_checkpoint(tmp_path)
+
+
+def test_files_that_are_not_checkpoints(tmp_path):
+    p = tmp_path / "checkpoint.pt"
+    p.write_bytes(b"")
+    with pytest.raises(StructPriorError, match="is empty"):
+        load_checkpoint(p)
+    p.write_bytes(b"hello, not a zip")
+    with pytest.raises(StructPriorError, match="not a PyTorch file"):
+        load_checkpoint(p)
+    torch.save({"obj": Exception("runs code")}, p)  # an object, not plain data
+    with pytest.raises(StructPriorError, match="was refused"):
+        load_checkpoint(p)
+    with pytest.raises(StructPriorError, match="no checkpoint at"):
+        load_checkpoint(tmp_path / "missing")
+    (tmp_path / "d" / "checkpoint.pt").mkdir(parents=True)
+    with pytest.raises(StructPriorError, match="is a directory"):
+        load_checkpoint(tmp_path / "d")
+
+
+def test_digest_sees_dtype_shape_and_container_kind():
+    base = {"w": torch.zeros(2, 3)}
+    assert digest(base) != digest({"w": torch.zeros(3, 2)})  # same bytes, another shape
+    assert digest(base) != digest({"w": torch.zeros(2, 3, dtype=torch.float64)})
+    assert digest({"l": [1, 2]}) != digest({"l": (1, 2)})
+    assert digest({"a": None}) != digest({"a": "None"})
+    assert digest(base | {"digest": "ignored"}) == digest(base)  # the digest entry itself is left out
+    with pytest.raises(StructPriorError, match="not plain data"):
+        digest({"x": object()})
+
+
+def test_non_finite_paths_and_check_like():
+    assert non_finite([torch.zeros(1), {"q": torch.tensor([float("-inf")])}]) == "1.q"
+    assert non_finite(torch.tensor([1.0, float("nan")])) == "the checkpoint"
+    assert non_finite({"i": torch.tensor([2**31])}) is None  # integer tensors are never NaN
+    ref = {"w": torch.zeros(2), "n": 1.0, "l": [1, "a"]}
+    check_like({"w": torch.ones(2), "n": 3, "l": [5, "b"]}, ref, "ck")  # an int where a float was saved is fine
+    for bad, word in (({"w": torch.ones(3), "n": 1.0, "l": [1, "a"]}, r"ck\.w is a torch.float32 tensor of shape"),
+                      ({"w": torch.ones(2), "n": "x", "l": [1, "a"]}, r"ck\.n should be a float"),
+                      ({"w": torch.ones(2), "n": 1.0, "l": [1]}, r"ck\.l should be a list of 2"),
+                      ({"w": torch.ones(2), "n": 1.0}, "other entries than this run's"),
+                      ({"w": [0.0, 0.0], "n": 1.0, "l": [1, "a"]}, r"ck\.w should be a tensor")):  # fmt: skip
+        with pytest.raises(StructPriorError, match=word):
+            check_like(bad, ref, "ck")
+
+
+def test_the_twin_stops_every_joint_at_its_limit():
+    """Full speed into the limits: q lands on the limit exactly, q̇ is what the joint really moved."""
+    env = KinematicTrackingVectorEnv("iiwa", 2, dtype=torch.float64)
+    env.reset(seed=0)
+    dt = env.cfg.control_dt
+    a = torch.stack([torch.full((7,), env.a_max), torch.full((7,), -env.a_max)]).double()
+    bound = torch.stack([env.upper, env.lower])
+    hit = torch.zeros(2, 7, dtype=torch.bool)
+    for _ in range(200):
+        q_prev = env.q.clone()
+        env.step(a * 10)  # beyond ±a_max: clipped to ±a_max first
+        assert bool(((env.q >= env.lower) & (env.q <= env.upper)).all())
+        torch.testing.assert_close(env.qd, (env.q - q_prev) / dt)
+        assert float((env.q - q_prev).abs().max()) <= env.a_max * dt + 1e-12
+        hit |= env.q == bound
+        if bool(env.needs_reset.any()):
+            break
+    assert bool(hit.all()), "every joint of both envs reached its limit"
