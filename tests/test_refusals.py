@@ -125,3 +125,91 @@ def test_the_twin_stops_every_joint_at_its_limit():
         if bool(env.needs_reset.any()):
             break
     assert bool(hit.all()), "every joint of both envs reached its limit"
+
+
+# --- an agent state from a checkpoint (agents/td3.py check_state_dict) --------------------------------
+def td3_agent():
+    from agents import TD3, TD3Config, TwinCritic
+
+    torch.manual_seed(0)
+    agent = TD3(torch.nn.Sequential(torch.nn.Linear(3, 2), torch.nn.Tanh()), TwinCritic(3, 2, 8), 1.0, TD3Config())
+    batch = (torch.randn(8, 3), torch.rand(8, 2), torch.rand(8), torch.randn(8, 3), torch.zeros(8))
+    agent.update(batch)
+    agent.update(batch)  # the second updates the actor too (policy delay 2): both Adams have moments now
+    return agent
+
+
+def _bad_td3_states(good: dict):
+    import copy
+
+    def edit(fn):
+        d = copy.deepcopy(good)
+        fn(d)
+        return d
+
+    yield [1, 2], "is a list, not a mapping"
+    yield {k: v for k, v in good.items() if k != "critic_target"}, "has no critic_target"
+    yield edit(lambda d: d["actor"].pop("0.bias")), "agent.actor holds other weights"
+    yield edit(lambda d: d["actor"].__setitem__("0.weight", torch.zeros(2, 4))), r"agent.actor.0.weight is \(2, 4\)"
+    yield edit(lambda d: d["actor"].__setitem__("0.weight", torch.zeros(2, 3, dtype=torch.float64))), "float32"
+    yield edit(lambda d: d["critic"].__setitem__("weights.0", [0.0])), "agent.critic.weights.0 is list"
+    yield edit(lambda d: d.__setitem__("actor_opt", {"state": {}})), "agent.actor_opt is not an optimiser state"
+    yield edit(lambda d: d["actor_opt"]["param_groups"].append({})), "has 2 parameter groups"
+    yield edit(lambda d: d["actor_opt"]["param_groups"][0].pop("lr")), "a parameter group of another optimiser"
+    yield edit(lambda d: d["actor_opt"]["param_groups"][0].__setitem__("params", [0])), "another optimiser"
+    yield edit(lambda d: d["actor_opt"]["param_groups"][0].__setitem__("lr", 0.0)), "hyper-parameter lr is 0.0"
+    yield edit(lambda d: d["actor_opt"]["param_groups"][0].__setitem__("lr", -1e-3)), "hyper-parameter lr"
+    yield edit(lambda d: d["actor_opt"]["param_groups"][0].__setitem__("betas", (0.9,))), "hyper-parameter betas"
+    yield edit(lambda d: d["actor_opt"]["param_groups"][0].__setitem__("eps", float("nan"))), "hyper-parameter eps"
+    yield edit(lambda d: d["actor_opt"]["param_groups"][0].__setitem__("eps", 1)), "expected a float"
+    yield edit(lambda d: d["actor_opt"]["state"].__setitem__(2, d["actor_opt"]["state"][0])), "parameter 2, which"
+    yield edit(lambda d: d["actor_opt"]["state"].__setitem__("0", {})), "parameter '0', which"
+    yield edit(lambda d: d["critic_opt"]["state"][0].pop("exp_avg")), "is not Adam's"
+    yield edit(lambda d: d["critic_opt"]["state"][1].__setitem__("exp_avg", torch.zeros(1))), "exp_avg of parameter 1"
+    yield edit(lambda d: d["critic_opt"]["state"][0].__setitem__("exp_avg_sq", 0.0)), "exp_avg_sq of parameter 0 is"
+    yield edit(lambda d: d["critic_opt"]["state"][0].__setitem__("step", torch.tensor(-1.0))), "is not a count"
+    yield edit(lambda d: d["critic_opt"]["state"][0].__setitem__("step", torch.zeros(2))), "is not a count"
+    yield edit(lambda d: d.__setitem__("critic_updates", -1)), "critic_updates must be a count"
+    yield edit(lambda d: d.__setitem__("critic_updates", 1.0)), "critic_updates must be a count"
+
+
+def test_td3_refuses_each_bad_agent_state_before_loading_anything():
+    agent = td3_agent()
+    good = agent.state_dict()
+    before = [p.detach().clone() for p in agent.actor.parameters()]
+    n = 0
+    for bad, says in _bad_td3_states(good):
+        with pytest.raises(ValueError, match=says):
+            agent.load_state_dict(bad)
+        n += 1
+    assert n == 24 and all(torch.equal(a, b) for a, b in zip(before, agent.actor.parameters()))
+    other = td3_agent()
+    other.critic_updates = 0
+    other.load_state_dict(good)  # a good state loads whole
+    assert other.critic_updates == agent.critic_updates == 2
+    assert all(torch.equal(a, b) for a, b in zip(other.critic_target.parameters(), agent.critic_target.parameters()))
+
+
+def test_td3_update_reports_both_losses_follows_its_generator_and_counts_critic_updates():
+    import copy
+
+    from agents import TD3, TD3Config, TwinCritic
+
+    torch.manual_seed(0)
+    agent = TD3(
+        torch.nn.Sequential(torch.nn.Linear(3, 2), torch.nn.Tanh()),
+        TwinCritic(3, 2, 8),
+        1.0,
+        TD3Config(policy_delay=1, preact_reg=0.5),
+    )  # fmt: skip  (λ_u with an actor that has no u: unused)
+    batch = (torch.randn(8, 3), torch.rand(8, 2), torch.rand(8), torch.randn(8, 3), torch.zeros(8))
+    twin = copy.deepcopy(agent)
+    torch.manual_seed(1)
+    out = agent.update(batch, torch.Generator().manual_seed(7))
+    torch.manual_seed(2)  # the global generator differs; the update draws from the one it is given
+    twin.update(batch, torch.Generator().manual_seed(7))
+    assert {"critic_loss", "q1", "actor_loss"} <= set(out) and "preact_abs" not in out
+    assert all(torch.equal(a, b) for a, b in zip(agent.critic.parameters(), twin.critic.parameters()))
+    for _ in range(2):
+        agent.update(batch)
+    assert agent.critic_updates == 3
