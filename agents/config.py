@@ -69,7 +69,7 @@ def coerce(value, kind: type, name: str):
     if not math.isfinite(value):
         raise StructPriorError(f"{name} must be a finite number, got {value!r}")
     if kind is int:
-        if float(value) != int(value):
+        if isinstance(value, float) and not value.is_integer():  # an int is exact: no float round trip
             raise StructPriorError(f"{name} must be an integer, got {value!r}")
         return int(value)
     return float(value)

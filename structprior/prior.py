@@ -72,14 +72,15 @@ def range_categories(r: np.ndarray) -> np.ndarray | None:
     at the widest gap between neighbours; the cut counts only when that gap is at least
     ``CATEGORY_GAP_DEG``. All-equal ranges (UR arms) give no categories, hence S = 0.
     """
-    values = np.unique(np.round(r, 6))
+    rounded = np.round(r, 6)  # compared rounded too: 108.0025° is not above its own rounded value
+    values = np.unique(rounded)
     if len(values) < 2:
         return None
     gaps = np.diff(values)
     k = int(np.argmax(gaps))
     if gaps[k] < CATEGORY_GAP_DEG:
         return None
-    return (r > values[k]).astype(int)
+    return (rounded > values[k]).astype(int)
 
 
 def symmetry(r: np.ndarray) -> np.ndarray:

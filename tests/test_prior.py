@@ -73,8 +73,10 @@ def test_ur5_has_no_symmetry_term_and_unit_weights():
 def test_panda_categories_alternate():
     spec = robots.get("panda")
     prior = build_prior(extract_chain(spec.urdf, ee=spec.ee, base=spec.base))
-    # 166° joints (1,3,5,7) vs the rest (101°, 86°, 108°)
-    assert prior.S[0, 2] == 0.1 and prior.S[1, 3] == 0.1 and prior.S[0, 1] == 0.0
+    # 166° joints (1,3,5,7) vs the rest (101°, 86°, 108°): joint 6's 108.0025° lies just above its
+    # own value rounded to 1e-6, and must still fall with the small ranges
+    large = np.array([1, 0, 1, 0, 1, 0, 1])
+    assert np.array_equal(prior.S > 0, (large[:, None] == large[None, :]) & ~np.eye(7, dtype=bool))
 
 
 def test_json_round_trip_is_exact(paper, tmp_path):
