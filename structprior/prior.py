@@ -60,7 +60,8 @@ def path_distance(l: np.ndarray) -> np.ndarray:
 
 def range_coupling(r: np.ndarray) -> np.ndarray:
     """C_ij = r_i r_j / r_max² for i ≠ j, C_ii = 0 (method §2)."""
-    c = np.outer(r, r) / np.max(r) ** 2
+    r_max = np.max(r)
+    c = np.outer(r, r) / (r_max * r_max)  # a product, as the numerator's: C of two r_max joints is exactly 1
     np.fill_diagonal(c, 0.0)
     return c
 
