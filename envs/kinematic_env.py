@@ -35,9 +35,6 @@ env steps/s (``benchmarks/bench_sim.py`` prints both).
 
 from __future__ import annotations
 
-import contextlib
-import io
-
 import gymnasium as gym
 import numpy as np
 import pytorch_kinematics as pk

@@ -34,12 +34,11 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-import pybullet
-from pybullet_utils import bullet_client
 
 import robots
 from envs import inputs as I
 from envs import task as T
+from envs.bullet import bullet_client, connect, pybullet
 from envs.task import TaskConfig
 from structprior.chain import Chain, extract_chain
 from structprior.errors import StructPriorError
@@ -87,7 +86,7 @@ class TrackingEnv(gym.Env):
 
     # --- simulator -------------------------------------------------------------------------
     def _connect(self) -> None:
-        c = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        c = connect()
         for d in self.spec_robot.package_dirs:
             c.setAdditionalSearchPath(str(d))
         c.setTimeStep(self.cfg.time_step)

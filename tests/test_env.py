@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -248,3 +249,15 @@ def test_every_task_field_is_checked_in_one_place():
     cfg = TaskConfig(gravity=-10, time_step=np.float32(0.01), episode_steps=np.int64(20))
     assert type(cfg.gravity) is float and type(cfg.time_step) is float and type(cfg.episode_steps) is int
     assert TaskConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_building_and_stepping_an_env_prints_nothing():
+    """pybullet's C banners (build time on import, ``argv[0]=`` on connect) are swallowed (envs/bullet.py)."""
+    import subprocess
+    import sys
+
+    code = "from envs import TrackingEnv; e = TrackingEnv('iiwa'); e.reset(seed=0); e.step(e.action_space.sample())"
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout == "" and out.stderr == ""
