@@ -30,6 +30,15 @@ def test_stability_study_levels():
 def test_evaluate_dls_command(capsys):
     from tools.evaluate import main
 
-    assert main(["dls", "--robot", "ur5", "--episodes", "2"]) == 0
+    import torch
+    from conftest import one_line_error
+
+    before = torch.get_num_threads()
+    try:
+        assert main(["dls", "--robot", "ur5", "--episodes", "2", "--threads", "1"]) == 0
+        assert torch.get_num_threads() == 1  # evaluate picks its threads as train does
+    finally:
+        torch.set_num_threads(before)
     out = capsys.readouterr().out
     assert "dls on ur5" in out and "rmse" in out
+    assert "--threads must be between 1 and 1024" in one_line_error(capsys, main, ["dls", "--threads", "0"])

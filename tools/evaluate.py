@@ -25,7 +25,7 @@ from structprior.prior import StructuralPrior
 from structprior.torch_kinematics import TorchArm
 from structprior.universal import RobotTable
 from tools.checkpoint import first_line, load_checkpoint, resolve_checkpoint
-from tools.common import run_cli, spec_chain_and_prior
+from tools.common import run_cli, set_threads, spec_chain_and_prior
 from tools.config import RunConfig
 
 
@@ -67,11 +67,15 @@ def parser() -> argparse.ArgumentParser:
                    "a ugt run also on any other arm (comma-separated)")  # fmt: skip
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--stability", action="store_true", help="run the method §7 perturbation study too")
+    p.add_argument(
+        "--threads", type=int, help="torch CPU threads (default: 1 on machines with ≤ 2 cores, else torch's default)"
+    )
     return p
 
 
 def _main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    set_threads(args.threads)
     if not 1 <= args.episodes <= 10_000:
         raise StructPriorError(f"--episodes must be between 1 and 10000, got {args.episodes}")
     if args.run == "dls":

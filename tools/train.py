@@ -38,7 +38,7 @@ import torch
 
 import robots
 from agents.actors import ACTORS, AGNOSTIC_ACTORS
-from envs.task import TASKS
+from envs.task import TASKS, observation_layout
 from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
 from tools.checkpoint import (
@@ -50,9 +50,8 @@ from tools.checkpoint import (
     remove_leftovers,
     run_lock,
 )
-from tools.common import run_cli
+from tools.common import run_cli, set_threads
 from tools.config import ALGOS, PRESETS, SIMS, RunConfig, preset, split_overrides
-from envs.task import observation_layout
 from tools.trainer import (
     Trainer,
     build_trainer,
@@ -100,17 +99,6 @@ def install_signal_handlers(trainer: Trainer) -> dict:
         )
 
     return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-
-
-def set_threads(threads: int | None) -> None:
-    """On a 2-core machine one torch thread trains faster than two: PyBullet, Rerun's writer and a
-    second OpenMP thread otherwise fight for the cores (GT quick steps: 1.57× faster measured)."""
-    if threads is None and (os.cpu_count() or 1) <= 2:
-        threads = 1
-    if threads is not None:
-        if not 1 <= threads <= 1024:
-            raise StructPriorError(f"--threads must be between 1 and 1024, got {threads}")
-        torch.set_num_threads(threads)
 
 
 def keep_freed_memory(limit: int = 1 << 30) -> bool:
