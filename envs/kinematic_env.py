@@ -67,6 +67,7 @@ class KinematicTrackingVectorEnv(VectorEnv):
         config: TaskConfig | None = None,
         dtype: torch.dtype = torch.float32,
         compile: bool = False,
+        task: str | None = None,
         **overrides,
     ):
         self.num_envs = I.check_count("num_envs", num_envs, I.MAX_TWIN_ENVS)
@@ -79,7 +80,7 @@ class KinematicTrackingVectorEnv(VectorEnv):
         self.dtype = dtype
         self.spec_robot = I.robot_spec(robot)
         s = self.spec_robot
-        self.cfg = T.configure(config, overrides)
+        self.cfg = T.configure(config, overrides, task)
         chain = extract_chain(s.urdf, ee=s.ee, base=s.base, q=s.home)
         self.n = chain.n
         self.arm = TorchArm(s.urdf, s.base, s.ee, self.device, dtype)

@@ -155,9 +155,20 @@ def _check_names(overrides: Mapping) -> None:
         )
 
 
-def configure(config: TaskConfig | Mapping | None, overrides: Mapping) -> TaskConfig:
-    """An env's task: ``config`` (a TaskConfig, a dict of its fields, or None for the default) with
-    field ``overrides``, every field checked."""
+def configure(config: TaskConfig | Mapping | None, overrides: Mapping, task: str | None = None) -> TaskConfig:
+    """An env's task: the named ``task`` (a key of :data:`TASKS`) or ``config`` (a TaskConfig, a dict of
+    its fields, or None for the paper's), with field ``overrides``, every field checked. ``variant``
+    is not an override: it picks only the observation, and the tracking observation with the paper's
+    reward (or the reverse) is no task anyone measured; a task is named whole."""
+    if task is not None:
+        if config is not None:
+            raise StructPriorError("give the task by name (task=...) or as config=..., not both")
+        config = make_task(task)
+    if "variant" in overrides:
+        raise StructPriorError(
+            f"variant={_show(overrides['variant'])} alone changes the observation but not the reward; "
+            f"name the whole task instead: task='{overrides['variant']}' (train/evaluate: --task)"
+        )
     if config is None:
         config = TaskConfig()
     elif isinstance(config, Mapping):

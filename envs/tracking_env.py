@@ -55,10 +55,11 @@ class TrackingEnv(gym.Env):
         robot: str | robots.RobotSpec = "iiwa",
         config: TaskConfig | None = None,
         render_mode: str | None = None,
+        task: str | None = None,
         **overrides,
     ):
         self.spec_robot = I.robot_spec(robot)
-        self.cfg = T.configure(config, overrides)
+        self.cfg = T.configure(config, overrides, task)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode

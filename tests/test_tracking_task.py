@@ -71,3 +71,30 @@ def test_twin_serves_the_tracking_variant_like_pybullet():
     twin.load_state_dict(state)
     obs3, r3, *_ = twin.step(a)
     assert torch.equal(obs2, obs3) and torch.equal(r2, r3)  # a_prev is part of the saved state
+
+
+def test_a_task_is_named_whole_everywhere():
+    """gym.make(…, task="tracking") is the named task (observation and reward); variant= alone, which
+    would pair the tracking observation with the paper's reward, is refused, as is --set task.variant."""
+    import gymnasium as gym
+
+    import envs
+    from envs.task import TASKS
+    from structprior.errors import StructPriorError
+    from tools.config import preset
+
+    env = gym.make(envs.ENV_ID, robot="iiwa", task="tracking", episode_steps=50)
+    assert env.unwrapped.cfg == make_task("tracking", episode_steps=50) and env.unwrapped.cfg.w_goal == 0.0
+    env.close()
+    vec = gym.make_vec(envs.ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", robot="iiwa", task="tracking")
+    assert vec.cfg == TASKS["tracking"]
+    for make in (lambda: TrackingEnv("iiwa", variant="tracking"), lambda: make_task("paper", variant="tracking"),
+                 lambda: KinematicTrackingVectorEnv("iiwa", 2, variant="tracking")):  # fmt: skip
+        with pytest.raises(StructPriorError, match="name the whole task instead: task='tracking'"):
+            make()
+    with pytest.raises(StructPriorError, match="not both"):
+        TrackingEnv("iiwa", config=make_task("paper"), task="tracking")
+    with pytest.raises(StructPriorError, match="unknown task 'circle'"):
+        TrackingEnv("iiwa", task="circle")
+    with pytest.raises(StructPriorError, match="use --task NAME"):
+        preset("quick", **{"task.variant": "tracking"})

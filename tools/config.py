@@ -196,6 +196,8 @@ def preset(name: str, task_variant: str | None = None, **overrides) -> RunConfig
     if robot:
         raise StructPriorError("robot.* overrides are resolved with the robot (tools.trainer.resolve_spec)")
     cfg = PRESETS[name]
+    if "variant" in sections["task"]:
+        raise StructPriorError("task.variant alone changes the observation but not the reward; use --task NAME")
     base_task = make_task(task_variant) if task_variant else cfg.task
     try:
         return replace(
