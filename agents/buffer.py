@@ -17,16 +17,6 @@ class ReplayBuffer:
         self.term = torch.zeros(capacity, device=self.device)
         self.ptr, self.size = 0, 0
 
-    def add(self, s, a, r: float, s2, terminated: bool) -> None:
-        i = self.ptr
-        self.s[i] = torch.as_tensor(s, dtype=torch.float32, device=self.device)
-        self.a[i] = torch.as_tensor(a, dtype=torch.float32, device=self.device)
-        self.r[i] = float(r)
-        self.s2[i] = torch.as_tensor(s2, dtype=torch.float32, device=self.device)
-        self.term[i] = float(terminated)
-        self.ptr = (i + 1) % self.capacity
-        self.size = min(self.size + 1, self.capacity)
-
     def add_batch(self, s, a, r, s2, terminated) -> None:
         """Add k transitions at once (tensors on any device)."""
         k = len(r)

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-import pytorch_kinematics as pk
 import torch
 from gymnasium.vector import AutoresetMode, VectorEnv
 
@@ -48,10 +47,6 @@ from envs.task import TaskConfig
 from structprior.chain import extract_chain
 from structprior.errors import StructPriorError
 from structprior.torch_kinematics import TorchArm
-
-
-def build_pk_chain(spec: robots.RobotSpec, device, dtype=torch.float32) -> pk.SerialChain:
-    return TorchArm(spec.urdf, spec.base, spec.ee, device, dtype).chain
 
 
 class KinematicTrackingVectorEnv(VectorEnv):
@@ -84,10 +79,8 @@ class KinematicTrackingVectorEnv(VectorEnv):
         chain = extract_chain(s.urdf, ee=s.ee, base=s.base, q=s.home)
         self.n = chain.n
         self.arm = TorchArm(s.urdf, s.base, s.ee, self.device, dtype)
-        self.pk = self.arm.chain
         if self.arm.names != list(chain.names):
             raise ValueError(f"pytorch-kinematics joint order differs from the chain's for {s.name}")
-        self.ee_frame = int(self.pk.get_frame_indices(s.ee)[0])
         t = dict(device=self.device, dtype=dtype)
         self.lower, self.upper = torch.tensor(chain.lower, **t), torch.tensor(chain.upper, **t)
         self.home = torch.tensor(s.home, **t)

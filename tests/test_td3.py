@@ -95,8 +95,9 @@ def test_actor_update_freezes_the_critic_but_not_its_gradient_path():
 
 def test_replay_buffer_ring_and_state_dict():
     buf = ReplayBuffer(3, 2, capacity=4)
-    for i in range(6):
-        buf.add([i, i, i], [i, -i], float(i), [i + 1] * 3, i == 5)
+    for i in range(0, 6, 2):  # three batches of two: the ring wraps inside the last one
+        k = torch.tensor([i, i + 1], dtype=torch.float32)
+        buf.add_batch(k[:, None].expand(2, 3), torch.stack([k, -k], 1), k, (k + 1)[:, None].expand(2, 3), k == 5)
     assert buf.size == 4 and buf.ptr == 2
     assert sorted(buf.r.tolist()) == [2.0, 3.0, 4.0, 5.0] and buf.term[1] == 1.0
     other = ReplayBuffer(3, 2, capacity=4)

@@ -194,7 +194,7 @@ def preset(name: str, task_variant: str | None = None, **overrides) -> RunConfig
         raise StructPriorError(f"unknown preset '{name}'; known: {', '.join(PRESETS)}")
     run, sections, robot = split_overrides(overrides)
     if robot:
-        raise StructPriorError("robot.* overrides are resolved with the robot (tools.trainer.resolve_spec)")
+        raise StructPriorError("robot.* overrides are resolved with the robot (tools.trainer.resolve_specs)")
     cfg = PRESETS[name]
     if "variant" in sections["task"]:
         raise StructPriorError("task.variant alone changes the observation but not the reward; use --task NAME")

@@ -544,11 +544,6 @@ def resolve_specs(cfg: RunConfig, robot_overrides: dict | None = None) -> list[r
     return specs
 
 
-def resolve_spec(cfg: RunConfig, robot_overrides: dict | None = None) -> robots.RobotSpec:
-    """The run's (first) robot."""
-    return resolve_specs(cfg, robot_overrides)[0]
-
-
 def resolve_config(cfg: RunConfig, robot_overrides: dict | None = None) -> RunConfig:
     """``cfg`` with its robot spec(s) and prior preset fixed (what config.json records)."""
     specs = resolve_specs(cfg, robot_overrides)
