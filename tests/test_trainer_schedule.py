@@ -246,3 +246,26 @@ def test_restore_refuses_a_checkpoint_that_does_not_fit_before_loading_any(tmp_p
     with pytest.raises(StructPriorError, match=words):
         again.restore(ck)
     assert again.step == 0 and agent.updates == 0 and again.buffer.size == 0  # nothing was loaded
+
+
+def test_progress_line_measures_its_rate_after_the_warm_up(tmp_path, monkeypatch, capsys):
+    """The log's ETA counts training steps only: warm-up steps (random actions, no updates) are
+    nearly free, and a rate that included them made the ETA several times too short."""
+    import tools.trainer as trainer_module
+
+    clock = [0.0]
+    monkeypatch.setattr(trainer_module.time, "perf_counter", lambda: clock[0])
+    trainer, env, agent, _ = make(tmp_path)
+    update = agent.update
+
+    def slow_update(*args, **kw):
+        clock[0] += 1.0  # one second per update, nothing for anything else
+        return update(*args, **kw)
+
+    agent.update = slow_update
+    trainer.train()
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("mlp: step") or ": step " in ln]
+    by_step = {int(ln.split("step ")[1].split("/")[0]): ln for ln in lines}
+    assert "ETA after the warm-up" in by_step[20]
+    # from step 40 to 100: 60 transitions, 1.5 updates each = 90 s; 100 steps to go at 2/3 step/s = 2.5 min
+    assert "1 step/s  ETA 2.5 min" in by_step[100], by_step[100]

@@ -451,7 +451,7 @@ class Trainer:
         # disable=None: no bar when stderr is not a terminal (logs, tests), so errors stay one line
         desc = f"{self.bar_prefix}{cfg.actor}/{Path(cfg.robot).stem}"
         self.bar = tqdm(total=total, initial=self.step, desc=desc, unit="step", disable=None)
-        self.bar_start = self.step
+        self.rate_from = (self.step, time.perf_counter())  # where the progress line's rate is measured from
         with self.bar:
             while True:
                 before = self.step
@@ -470,16 +470,27 @@ class Trainer:
                     if self.step >= total or self.stop_requested:
                         return
 
+    def updates_start(self) -> int:
+        """The step from which every step also trains (TD3: after the random warm-up, whose steps
+        cost a fraction of a training step's and would make an ETA far too short)."""
+        return self.cfg.td3.warmup_steps
+
     def progress_line(self, before: int) -> None:
-        """Without a terminal (a log file, a study worker) the bar is off: one stdout line per 10 %."""
-        total = self.cfg.td3.total_steps
+        """Without a terminal (a log file, a study worker) the bar is off: one stdout line per 10 %,
+        with the rate and ETA of the training steps only (measured from the end of the warm-up)."""
+        total, start = self.cfg.td3.total_steps, self.updates_start()
+        if before < start <= self.step:
+            self.rate_from = (self.step, time.perf_counter())
         if not self.bar.disable or self.step * 10 // total == before * 10 // total:
             return
-        elapsed = time.perf_counter() - self.t_start
-        rate = (self.step - self.bar_start) / elapsed if elapsed > 0 else 0.0
-        eta = f"{(total - self.step) / rate / 60:.1f} min" if rate else "?"
+        done, since = self.step - self.rate_from[0], time.perf_counter() - self.rate_from[1]
+        rate = done / since if since > 0 and done > 0 else 0.0
+        if self.step < start:
+            eta, shown = "after the warm-up", "warm-up"
+        else:
+            eta, shown = (f"{(total - self.step) / rate / 60:.1f} min", f"{rate:.0f} step/s") if rate else ("?", "—")
         evals = "  ".join(f"{k} {v:.3g}" for k, v in self.last_eval.items())
-        print(f"{self.cfg.actor}: step {self.step}/{total}  {rate:.0f} step/s  ETA {eta}  {evals}", flush=True)
+        print(f"{self.cfg.actor}: step {self.step}/{total}  {shown}  ETA {eta}  {evals}", flush=True)
 
     def close(self) -> None:
         self.env.close()
@@ -502,6 +513,9 @@ class SHACTrainer(Trainer):
                          spec, prior, eval_env)  # fmt: skip
 
     bar_prefix = "shac "
+
+    def updates_start(self) -> int:
+        return 0  # every window trains: no warm-up
 
     def start_episodes(self) -> None:
         if self.step == 0 and self.agent.windows == 0:  # the one reset: SHAC continues the episodes itself
