@@ -213,3 +213,79 @@ def test_td3_update_reports_both_losses_follows_its_generator_and_counts_critic_
     for _ in range(2):
         agent.update(batch)
     assert agent.critic_updates == 3
+
+
+def test_digest_hashes_keys_values_and_mixed_key_types():
+    assert digest({"a": 1}) != digest({"b": 1}) and digest({"x": 1}) != digest({"x": 2})
+    assert digest({1: "a", "b": 2}) == digest({"b": 2, 1: "a"})  # keys of two types sort by repr
+    for bad, where in (({"x": [1, object()]}, r"checkpoint\.x\[1\]"), ({"x": {"y": object()}}, r"checkpoint\.x\.y"),
+                       ({object(): 1}, "checkpoint holds")):  # fmt: skip
+        with pytest.raises(StructPriorError, match=f"checkpoint field {where}.* a object, not plain data"):
+            digest(bad)
+
+
+def test_check_like_messages_name_the_entry_and_the_difference():
+    ref = {"w": torch.zeros(2), "m": {"a": 1}, "l": [1, "a"], "s": "x"}
+    good = {"w": torch.ones(2), "m": {"a": 2}, "l": [3, "b"], "s": "y"}
+    for bad, says in (
+        (good | {"w": [1.0, 2.0]}, r"^ck\.w should be a tensor, is a list$"),
+        (good | {"m": [1]}, r"^ck\.m should be a mapping, is a list$"),
+        (good | {"l": [3, 4]}, r"^ck\.l\[1\] should be a str, is 4$"),
+    ):
+        with pytest.raises(StructPriorError, match=says):
+            check_like(bad, ref, "ck")
+    extra = good | {f"k{i}": 0 for i in range(6)}
+    with pytest.raises(StructPriorError) as err:
+        check_like(extra, ref, "ck")
+    assert str(err.value) == "ck has other entries than this run's (k0, k1, k2, k3, k4)"  # the first five, sorted
+    with pytest.raises(StructPriorError) as err:
+        check_like({"w": torch.ones(2), "n": "q" * 100}, {"w": torch.ones(2), "n": 1.0}, "ck")
+    assert str(err.value) == "ck.n should be a float, is '" + "q" * 58 + "…"  # the value shown in 60 characters
+
+
+def test_refusal_messages_of_unreadable_files(tmp_path):
+    p = tmp_path / "checkpoint.pt"
+    torch.save({"obj": Exception("runs code")}, p)
+    with pytest.raises(StructPriorError, match="it asks to import exceptions.Exception; structprior checkpoints hold "
+                                               "only tensors and numbers"):  # fmt: skip
+        load_checkpoint(p)
+    p.write_bytes(b"PK\x03\x04" + b"\x00" * 64)  # a zip header and nothing readable after it
+    with pytest.raises(StructPriorError, match=r"is damaged, not a readable checkpoint \(.+\)"):
+        load_checkpoint(p)
+    import os
+
+    fifo = tmp_path / "fifo.pt"
+    os.mkfifo(fifo)
+    with pytest.raises(StructPriorError, match="is not a regular file; give a run directory"):
+        load_checkpoint(fifo)
+
+
+def test_td3_state_checks_at_their_boundaries():
+    """A count of 0 and an Adam step of 0 are valid; betas holding NaN are not; messages name what differs."""
+    agent = td3_agent()
+    good = agent.state_dict()
+    agent.load_state_dict(good | {"critic_updates": 0})
+    assert agent.critic_updates == 0
+    zero = {**good, "critic_opt": {**good["critic_opt"], "state": {
+        i: {**st, "step": torch.tensor(0.0)} for i, st in good["critic_opt"]["state"].items()}}}  # fmt: skip
+    agent.load_state_dict(zero)
+    nan_betas = {**good, "actor_opt": {**good["actor_opt"], "param_groups": [
+        {**good["actor_opt"]["param_groups"][0], "betas": (0.9, float("nan"))}]}}  # fmt: skip
+    with pytest.raises(ValueError, match="hyper-parameter betas is"):
+        agent.load_state_dict(nan_betas)
+    with pytest.raises(ValueError, match="^agent state has no actor_target, critic_target$"):
+        agent.load_state_dict({k: v for k, v in good.items() if k not in ("actor_target", "critic_target")})
+    for moment, says in ((0.0, "is float"), (torch.zeros(1), r"is \(1,\)")):
+        bad = {**good, "critic_opt": {**good["critic_opt"], "state": {
+            **good["critic_opt"]["state"], 0: {**good["critic_opt"]["state"][0], "exp_avg": moment}}}}  # fmt: skip
+        with pytest.raises(ValueError, match=f"exp_avg of parameter 0 {says}; the parameter is"):
+            agent.load_state_dict(bad)
+
+
+def test_td3_targets_are_frozen_and_warm_up_actions_follow_their_generator():
+    agent = td3_agent()
+    assert not any(p.requires_grad for net in (agent.actor_target, agent.critic_target) for p in net.parameters())
+    torch.manual_seed(1)
+    a = agent.random_actions(5, 2, torch.Generator().manual_seed(3))
+    torch.manual_seed(2)
+    assert a.shape == (5, 2) and torch.equal(a, agent.random_actions(5, 2, torch.Generator().manual_seed(3)))
