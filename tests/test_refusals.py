@@ -289,3 +289,11 @@ def test_td3_targets_are_frozen_and_warm_up_actions_follow_their_generator():
     a = agent.random_actions(5, 2, torch.Generator().manual_seed(3))
     torch.manual_seed(2)
     assert a.shape == (5, 2) and torch.equal(a, agent.random_actions(5, 2, torch.Generator().manual_seed(3)))
+
+
+def test_td3_optimisers_take_the_configured_learning_rates():
+    from agents import TD3, TD3Config, TwinCritic
+
+    cfg = TD3Config(actor_lr=3e-4, critic_lr=7e-4)
+    agent = TD3(torch.nn.Linear(3, 2), TwinCritic(3, 2, 8), 1.0, cfg)
+    assert agent.actor_opt.param_groups[0]["lr"] == 3e-4 and agent.critic_opt.param_groups[0]["lr"] == 7e-4
