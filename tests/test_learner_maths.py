@@ -11,6 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from test_td3 import LinearActor  # π'(s) = s_0 − s_1
 from torch import nn
 
 import robots
@@ -22,18 +23,6 @@ from tools.common import spec_chain_and_prior
 
 
 # --- TD3 (method §5) ---------------------------------------------------------------------------------
-class LinearActor(nn.Module):
-    """π'(s) = s_0 − s_1 (unbounded: TD3's target clamps ã itself)."""
-
-    def __init__(self):
-        super().__init__()
-        self.lin = nn.Linear(2, 1, bias=False)
-        self.lin.weight.data = torch.tensor([[1.0, -1.0]])
-
-    def forward(self, s):
-        return self.lin(s)
-
-
 def linear_twin(q1: list[float], q2: list[float], b1: float = 0.0, b2: float = 0.0) -> TwinCritic:
     """A TwinCritic on [s_0, s_1, a] computing Q_1 = q1·[s, a] + b1 and Q_2 = q2·[s, a] + b2 exactly,
     as long as both stay positive (the ReLU hidden layers pass positive values through)."""
