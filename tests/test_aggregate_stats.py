@@ -12,7 +12,7 @@ import pytest
 
 from tools import aggregate as A
 
-REPS = 300
+REPS = 100  # bootstrap draws: enough for the interval checks here, and cheap (mutation runs repeat these tests)
 
 
 def poi_by_hand(x, y, sign: int) -> float:
