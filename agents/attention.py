@@ -25,6 +25,12 @@ def attention(qkv: torch.Tensor, heads: int, bias: torch.Tensor | None = None) -
     """(B, N, 3·H·d_h) packed q ‖ k ‖ v → (B, N, H·d_h); ``bias`` broadcasts to (B, H, N, N)."""
     if qkv.device.type == "cpu":
         return ShortSequenceAttention.apply(qkv, bias, heads)
+    return fused_attention(qkv, heads, bias)
+
+
+def fused_attention(qkv: torch.Tensor, heads: int, bias: torch.Tensor | None = None) -> torch.Tensor:
+    """The same attention through torch's ``scaled_dot_product_attention`` (what a GPU runs; on the
+    CPU it gives the same numbers, which the tests check)."""
     b, n, three_d = qkv.shape
     d = three_d // 3
     q, k, v = (z.view(b, n, heads, d // heads).transpose(1, 2) for z in qkv.split(d, -1))

@@ -98,7 +98,7 @@ def test_short_sequence_attention_matches_sdpa_values_and_gradients(bias_shape):
     (GT's per-head (H, N, N), the robot-agnostic GT's per-sample one, a key mask)."""
     import torch.nn.functional as F
 
-    from agents.attention import ShortSequenceAttention
+    from agents.attention import ShortSequenceAttention, attention, fused_attention
 
     torch.manual_seed(0)
     b, n, heads, dh = 3, 7, 4, 8
@@ -117,4 +117,10 @@ def test_short_sequence_attention_matches_sdpa_values_and_gradients(bias_shape):
     torch.testing.assert_close(
         torch.autograd.grad(ours, inputs, g), torch.autograd.grad(reference(*inputs), inputs, g)
     )
+    # the dispatcher: the CPU takes the hand-written function; the GPU path gives the same numbers
+    assert type(attention(qkv, heads, bias).grad_fn).__name__ == "ShortSequenceAttentionBackward"
+    fused = fused_attention(qkv, heads, bias)
+    torch.testing.assert_close(fused, ours)
+    again = ShortSequenceAttention.apply(qkv, bias, heads)
+    torch.testing.assert_close(torch.autograd.grad(fused, inputs, g), torch.autograd.grad(again, inputs, g))
     assert torch.autograd.gradcheck(lambda *x: ShortSequenceAttention.apply(x[0], x[1] if len(x) > 1 else None, heads), inputs)
