@@ -151,6 +151,22 @@ def table(statuses: dict[str, str], equivalent: dict[str, str]) -> tuple[str, di
     return "\n".join(rows), summary
 
 
+def merged_table(paths: list[str], out: str | None) -> int:
+    docs = [json.loads(Path(p).read_text()) for p in paths]
+    statuses: dict[str, str] = {}
+    for doc in docs:
+        statuses |= {k: v for k, v in doc["statuses"].items() if v != "not checked" or k not in statuses}
+    equivalent = load_equivalent()
+    text, summary = table(statuses, equivalent)
+    print(f"mutation score ({'; '.join(d['rev'] for d in docs)})\n{text}")
+    if out:
+        doc = {"rev": [d["rev"] for d in docs], "runs": [{k: d.get(k) for k in ("modules_mutated", "tests", "wall_s")}
+               for d in docs], "modules": summary, "statuses": statuses,
+               "equivalent": {k: v for k, v in equivalent.items() if k in statuses}}  # fmt: skip
+        Path(out).write_text(json.dumps(doc, indent=0, sort_keys=True, ensure_ascii=False) + "\n")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rev", help="measure the tests and code of this git revision (default: the working tree)")
@@ -158,13 +174,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", help="write every mutant's status and the table here (JSON)")
     ap.add_argument("--keep", help="run in this directory and keep it (default: a temporary one)")
     ap.add_argument("--modules", nargs="+", choices=MODULES, default=MODULES, help="mutate only these (default: all)")
-    ap.add_argument("--table", metavar="JSON", help="only print the table of an earlier run's --out file")
+    ap.add_argument("--table", metavar="JSON", nargs="+",
+                    help="only print the table of earlier runs' --out files (merged in order: a later run's "
+                    "verdict on a mutant replaces an earlier one's; with --out, write the merge)")  # fmt: skip
     args = ap.parse_args(argv)
     if args.table:
-        doc = json.loads(Path(args.table).read_text())
-        print(f"mutation score ({doc['rev']}; {len(doc['tests'])} test files)")
-        print(table(doc["statuses"], load_equivalent())[0])
-        return 0
+        return merged_table(args.table, args.out)
     mutmut = Path(sys.executable).with_name("mutmut")
     if not mutmut.is_file():
         print('mutmut is not installed: .venv/bin/pip install -e ".[mutation]"', file=sys.stderr)
