@@ -223,6 +223,20 @@ def _number(v) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool)
 
 
+def _finite(v) -> bool:
+    """A number that is a finite float (an int too large for a float is not)."""
+    try:
+        return _number(v) and math.isfinite(v)
+    except OverflowError:
+        return False
+
+
+def _numbers_only(v) -> bool:
+    """Nested lists of numbers: no strings ("0.2" would parse), booleans or nulls (they would become 1.0
+    and NaN) in a JSON array field."""
+    return all(_numbers_only(x) for x in v) if isinstance(v, list) else _number(v)
+
+
 def _coerce(key: str, v):
     """One JSON field → the type StructuralPrior holds, or a one-line error naming the field."""
     if key in ("joint_names", "joint_types"):
@@ -238,6 +252,8 @@ def _coerce(key: str, v):
             raise StructPriorError(f"field '{key}' is too large for a float") from None
     if key == "source":
         return v  # checked by check_prior, like a built prior's
+    if not _numbers_only(v):
+        raise StructPriorError(f"field '{key}' must be an array of numbers (no strings, booleans or nulls)")
     try:
         return np.asarray(v, dtype=np.float64)
     except (TypeError, ValueError, OverflowError):
@@ -276,7 +292,7 @@ def check_prior(p: StructuralPrior) -> None:
             raise StructPriorError(f"field '{key}' breaks {rule} at joint '{p.joint_names[int(np.argmin(ok))]}'")
     for key in _SCALARS:
         v = getattr(p, key)
-        if not (_number(v) and math.isfinite(v) and v > 0):
+        if not (_finite(v) and v > 0):
             raise StructPriorError(f"field '{key}' must be a finite number > 0, got {v!r}")
     _check_source(p.source)
 
@@ -304,7 +320,7 @@ def _check_source(src) -> None:
         if key in src and not isinstance(src[key], str):
             raise StructPriorError(f"field 'source' entry '{key}' must be a string, got {type(src[key]).__name__}")
     q = src.get("q_ref", [])
-    if not isinstance(q, list | tuple) or not all(_number(v) and math.isfinite(v) for v in q):
+    if not isinstance(q, list | tuple) or not all(_finite(v) for v in q):
         raise StructPriorError("field 'source' entry 'q_ref' must be a list of finite numbers")
 
 
@@ -337,10 +353,11 @@ def build_prior(
         velocity_bound = PAPER_VELOCITY_BOUND if velocity_bound is None else velocity_bound
         workspace_scale = PAPER_WORKSPACE_SCALE if workspace_scale is None else workspace_scale
     D, C, S = path_distance(l), range_coupling(r), symmetry(r)
-    vb = PAPER_VELOCITY_BOUND if velocity_bound is None else float(velocity_bound)
-    ws = chain_reach(chain) if workspace_scale is None else float(workspace_scale)
-    if not (math.isfinite(vb) and vb > 0 and math.isfinite(ws) and ws > 0):
+    vb = PAPER_VELOCITY_BOUND if velocity_bound is None else velocity_bound
+    ws = chain_reach(chain) if workspace_scale is None else workspace_scale
+    if not (_finite(vb) and vb > 0 and _finite(ws) and ws > 0):
         raise StructPriorError(f"velocity bound ({vb}) and workspace scale ({ws}) must be positive")
+    vb, ws = float(vb), float(ws)
     try:
         return _assemble(chain, preset, l, r, D, C, S, vb, ws)
     except StructPriorError as exc:  # the check every loaded prior passes: never write what load refuses
