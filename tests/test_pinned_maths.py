@@ -697,3 +697,48 @@ def test_summaries_are_population_mean_and_std_without_nans():
     assert s["a"]["mean"] == pytest.approx(3.0) and s["a"]["std"] == pytest.approx(math.sqrt((4 + 1 + 9) / 3))
     assert s["b"]["mean"] == pytest.approx(6.0) and s["b"]["std"] == pytest.approx(2.0)
     assert math.isnan(s["c"]["mean"]) and math.isnan(s["c"]["std"])
+
+
+def test_recorder_keeps_float64_copies_and_needs_q_p_ee_goal():
+    """The recorder stores float64 copies of q, p_ee, p_ref, goal and the actions (metrics are computed in
+    float64 from float32 observations), the observation as float32, and an empty episode's actions as (0, N);
+    a layout without q, p_ee or goal is refused."""
+    layout = ObsLayout((ObsField("q", 2, "rad", ""), ObsField("p_ee", 3, "m", ""), ObsField("goal", 3, "m", "")))
+    rec = EpisodeRecorder(layout, TaskConfig())
+    obs = np.arange(8, dtype=np.float64) / 7  # float64 in: the stored observation is float32 all the same
+    rec.reset(obs, {"p_ref": np.zeros(3, dtype=np.float32)})
+    assert rec.arrays()["actions"].shape == (0, 2)
+    rec.step(
+        np.array([0.5, -0.5], dtype=np.float32), obs.astype(np.float32), 1.0, {"p_ref": np.ones(3, dtype=np.float32)}
+    )
+    a = rec.arrays()
+    for k in ("q", "p_ee", "p_ref", "goal", "actions"):
+        assert a[k].dtype == np.float64, k
+    assert a["obs"].dtype == np.float32 and a["obs"].shape == (2, 8)
+    assert np.array_equal(a["obs"][1], obs.astype(np.float32))
+    assert a["actions"].shape == (1, 2)
+    for missing in ("q", "p_ee", "goal"):
+        fields = tuple(f for f in layout.fields if f.name != missing) + (ObsField("x", 2, "", ""),)
+        with pytest.raises(ValueError, match=missing):
+            EpisodeRecorder(ObsLayout(fields), TaskConfig())
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.1, math.inf, math.nan, True])
+def test_metrics_refuse_a_success_threshold_that_is_not_a_positive_finite_number(bad):
+    p = np.zeros((3, 3))
+    with pytest.raises(StructPriorError, match="success threshold must be a finite number > 0"):
+        stability_metrics(p, p, bad)
+
+
+def test_attention_softmax_is_shifted_per_row():
+    """Rows whose scores differ by 1000 (a bias of 1000 on one query's row) still give finite, exact attention:
+    the softmax subtracts each row's own maximum, not one maximum for all."""
+    torch.manual_seed(0)
+    b, n, heads, dh = 1, 3, 1, 2
+    qkv = torch.randn(b, n, 3 * heads * dh, dtype=torch.float64)
+    bias = torch.zeros(heads, n, n, dtype=torch.float64)
+    bias[0, 0] = 1000.0  # query 0's row: all keys +1000 (its softmax is unchanged by a constant)
+    out = attention(qkv, heads, bias)
+    ref = attention(qkv, heads, torch.zeros_like(bias))
+    assert torch.isfinite(out).all()
+    torch.testing.assert_close(out, ref)
