@@ -58,25 +58,9 @@ class ScriptEnv:
         return self.obs(), r, term, trunc, {}
 
 
-class TanhActor(nn.Module):
-    """u = w·s + b, a = a_max tanh(u): a tanh-bounded actor (it has ``preact``)."""
-
-    def __init__(self, a_max=1.5, w=(0.6, -0.8), b=0.2):
-        super().__init__()
-        self.a_max = a_max
-        self.lin = nn.Linear(2, 1)
-        with torch.no_grad():
-            self.lin.weight.copy_(torch.tensor([w]))
-            self.lin.bias.fill_(b)
-
-    def preact(self, s):
-        return self.lin(s)
-
-    def forward(self, s):
-        return self.a_max * torch.tanh(self.preact(s))
-
-
 class _Plain(nn.Module):
+    """a = a_max tanh(w·s + b), an actor without ``preact``: SHAC adds its noise to the action."""
+
     def __init__(self, a_max=1.5, w=(0.6, -0.8), b=0.2):
         super().__init__()
         self.a_max = a_max
@@ -87,6 +71,13 @@ class _Plain(nn.Module):
 
     def forward(self, s):
         return self.a_max * torch.tanh(self.lin(s))
+
+
+class TanhActor(_Plain):
+    """The same actor with u = w·s + b exposed as ``preact``: a tanh-bounded actor."""
+
+    def preact(self, s):
+        return self.lin(s)
 
 
 def agent_for(cfg=SMALL, actor=None, seed=0, v_const=None):
