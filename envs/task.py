@@ -167,7 +167,7 @@ def configure(config: TaskConfig | Mapping | None, overrides: Mapping, task: str
     if "variant" in overrides:
         raise StructPriorError(
             f"variant={_show(overrides['variant'])} alone changes the observation but not the reward; "
-            f"name the whole task instead: task='{overrides['variant']}' (train/evaluate: --task)"
+            f"name the whole task instead: task='{overrides['variant']}' (train, evaluate, --set: use --task NAME)"
         )
     if config is None:
         config = TaskConfig()

@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from agents.actors import ACTORS, AGNOSTIC_ACTORS
 from agents.config import COUNT, NetConfig, Range, TD3Config, build_dataclass, check_fields
 from agents.shac import SHACConfig
-from envs.task import TaskConfig, make_task
+from envs.task import TaskConfig, configure, make_task
 from structprior.errors import StructPriorError
 from structprior.prior import PRESETS as PRIOR_PRESETS
 
@@ -196,15 +196,13 @@ def preset(name: str, task_variant: str | None = None, **overrides) -> RunConfig
     if robot:
         raise StructPriorError("robot.* overrides are resolved with the robot (tools.trainer.resolve_specs)")
     cfg = PRESETS[name]
-    if "variant" in sections["task"]:
-        raise StructPriorError("task.variant alone changes the observation but not the reward; use --task NAME")
     base_task = make_task(task_variant) if task_variant else cfg.task
     try:
         return replace(
             cfg,
             td3=replace(cfg.td3, **sections["td3"]),
             net=replace(cfg.net, **sections["net"]),
-            task=replace(base_task, **sections["task"]),
+            task=configure(base_task, sections["task"]),  # the one check of task overrides
             shac=replace(cfg.shac, **sections["shac"]),
             **run,
         )
