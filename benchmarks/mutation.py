@@ -168,6 +168,16 @@ def merged_table(paths: list[str], out: str | None) -> int:
     return 0
 
 
+def unkilled(paths: list[str], modules: list[str]) -> list[str]:
+    """The mutants of earlier runs, in ``modules``, that no test killed and that are not marked equivalent."""
+    statuses: dict[str, str] = {}
+    for p in paths:
+        statuses |= json.loads(Path(p).read_text())["statuses"]
+    equivalent = load_equivalent()
+    return sorted(n for n, st in statuses.items() if st not in ("killed", "timeout") and n not in equivalent
+                  and module_of(n) in modules)  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rev", help="measure the tests and code of this git revision (default: the working tree)")
@@ -175,6 +185,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", help="write every mutant's status and the table here (JSON)")
     ap.add_argument("--keep", help="run in this directory and keep it (default: a temporary one)")
     ap.add_argument("--modules", nargs="+", choices=MODULES, default=MODULES, help="mutate only these (default: all)")
+    ap.add_argument("--mutants", nargs="+", metavar="NAME", help="run only these mutants (mutmut names, * wildcards)")
+    ap.add_argument("--rerun", metavar="JSON", nargs="+",
+                    help="run only the mutants these earlier --out files did not kill and do not mark equivalent "
+                    "(in --modules): the re-measure after new tests, without the hour of the full run")
     ap.add_argument("--table", metavar="JSON", nargs="+",
                     help="only print the table of earlier runs' --out files (merged in order: a later run's "
                     "verdict on a mutant replaces an earlier one's; with --out, write the merge)")  # fmt: skip
@@ -189,9 +203,13 @@ def main(argv: list[str] | None = None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     copy_source(work, args.rev)
     tests = configure(work, args.modules)
+    names = list(args.mutants or []) + (unkilled(args.rerun, args.modules) if args.rerun else [])
+    if (args.mutants or args.rerun) and not names:
+        print("nothing to re-run: every mutant of those runs is killed or marked equivalent", file=sys.stderr)
+        return 2
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     t0 = time.time()
-    subprocess.run([str(mutmut), "run", "--max-children", str(args.children)], cwd=work, env=env, check=True)
+    subprocess.run([str(mutmut), "run", "--max-children", str(args.children), *names], cwd=work, env=env, check=True)
     wall = time.time() - t0
     out = subprocess.run([str(mutmut), "results", "--all", "true"], cwd=work, env=env, check=True,
                          capture_output=True, text=True).stdout  # fmt: skip
