@@ -48,7 +48,8 @@ def finished(run: Path, steps: int) -> bool:
 
 def train_cmd(args, task: str, actor: str, seed: int, run: Path) -> list[str]:
     return [
-        sys.executable, "-m", "tools.train", "--robot", args.robot, "--actor", actor, "--task", task,
+        sys.executable, "-m", "tools.train", "--preset", "quick",
+        "--robot", args.robot, "--actor", actor, "--task", task,
         "--sim", args.sim, "--num-envs", str(args.num_envs), "--steps", str(args.steps), "--seed", str(seed),
         "--threads", "1", "--device", "cpu", "--eval-every", str(args.eval_every),
         "--eval-episodes", str(args.eval_episodes), "--out", str(run),

@@ -37,7 +37,8 @@ sys.path.insert(0, str(ROOT))
 
 import robots  # noqa: E402
 
-COMMON = ["--algo", "shac", "--task", "tracking", "--device", "cpu", "--threads", "1", "--checkpoint-every", "100000000"]
+COMMON = ["--preset", "quick", "--algo", "shac", "--task", "tracking", "--device", "cpu", "--threads", "1",
+          "--checkpoint-every", "100000000"]
 
 
 def run(cmd: list[str], log: Path) -> None:

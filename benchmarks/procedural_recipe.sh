@@ -18,7 +18,7 @@ esac
 OUT=runs/procedural/recipe_${R}_a${A}_s${S}
 mkdir -p "$OUT"
 ARMS=$(.venv/bin/python -m robots.procedural "$OUT/arms" $GEN --seed "$A")
-.venv/bin/python -m tools.train --actor ugt --algo shac --task tracking --device cpu --threads 1 --seed "$S" \
+.venv/bin/python -m tools.train --preset quick --actor ugt --algo shac --task tracking --device cpu --threads 1 --seed "$S" \
     --robot "iiwa,panda,ur5,$ARMS" --num-envs $E --steps 400000 --minutes 10 --eval-every 100000000 \
     --checkpoint-every 100000000 --eval-episodes 2 --out "$OUT/multi"
 .venv/bin/python -m tools.evaluate "$OUT/multi" --episodes "$EP" \

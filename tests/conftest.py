@@ -37,3 +37,17 @@ def one_line_error(capsys, main, argv) -> str:
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "Traceback" not in err
     return err
+
+
+def on_quick(argv: list) -> list:
+    """``train`` argv on the ``quick`` preset (TD3, paper task; a SHAC run with ``--algo shac``)
+    unless it names a preset or resumes: the end-to-end tests of runs were written against it and
+    pin its behaviour; the default preset (``track``) has its own tests (tests/test_default_preset.py)."""
+    argv = [str(a) for a in argv]
+    return argv if "--resume" in argv or "--preset" in argv else ["--preset", "quick", *argv]
+
+
+def quick_train(argv: list) -> int:
+    from tools.train import main
+
+    return main(on_quick(argv))

@@ -27,7 +27,7 @@ from structprior.universal import MAX_JOINTS, NODE_DIM, RobotTable, joint_descri
 from tools.checkpoint import load_checkpoint
 from tools.common import spec_chain_and_prior
 from tools.evaluate import main as evaluate_main
-from tools.train import main as train_main
+from conftest import quick_train as train_main
 
 TRACKING = make_task("tracking")
 

@@ -12,14 +12,14 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import one_line_error
+from conftest import on_quick, one_line_error
 
 from agents import NetConfig, make_actor
 from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
 from tools.checkpoint import load_checkpoint
 from tools.evaluate import main as evaluate_main
-from tools.train import main as train_main
+from conftest import quick_train as train_main
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--steps", "1200", "--warmup", "200", "--batch-size", "32", "--eval-every", "600", "--eval-episodes", "1"]
@@ -28,7 +28,7 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
 
 def train_proc(*args: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "tools.train", "--device", "cpu", *args],
+        [sys.executable, "-m", "tools.train", "--device", "cpu", *on_quick(list(args))],
         cwd=ROOT,
         env=ENV,
         stdout=subprocess.PIPE,

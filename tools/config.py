@@ -2,11 +2,14 @@
 
 A :class:`RunConfig` is what ``config.json`` records: robot (and the exact :class:`RobotSpec` it
 resolved to), actor, task variant with every task constant, network sizes, TD3 and schedule
-settings. Presets:
+settings. Presets (``train --preset``; each a whole RunConfig, below):
 
-- ``paper``: Tables 1–2 verbatim (500k steps, 25k warm-up, batch 512, lr 1e-5, τ = 0.003) and,
-  on the iiwa, the paper's printed prior constants (prior preset ``paper``).
-- ``quick``: for a 2-core CPU — 60k steps, 2k warm-up, batch 128, lr 1e-3 (at 1e-5, 30k updates
+- ``track`` (the default): the fastest recipe measured for tracking — GT by SHAC in the kinematic
+  twin with no value function (h = 8, actor lr 2·10⁻⁴, 100k steps) on the ``tracking`` task; about
+  two minutes on one CPU core (RESULTS.md, default_train).
+- ``paper``: Tables 1–2 verbatim (500k steps, 25k warm-up, batch 512, lr 1e-5, τ = 0.003) on the
+  paper's task and, on the iiwa, the paper's printed prior constants (prior preset ``paper``).
+- ``quick``: TD3 for a 2-core CPU — 60k steps, 2k warm-up, batch 128, lr 1e-3 (at 1e-5, 30k updates
   barely move the networks; 1e-3 beat 3e-4 in our MLP trials), τ = 0.005, one update per two
   transitions, and a penalty 10⁻² mean(u²) on the actor's pre-tanh output u (at lr 1e-3 the paper's
   loss can trap GT in one saturated action for every state; method §5); network sizes stay the
@@ -39,7 +42,8 @@ from structprior.prior import PRESETS as PRIOR_PRESETS
 
 SIMS = ("pybullet", "kinematic")
 ALGOS = ("td3", "shac")
-PRESET_NAMES = ("paper", "quick")
+PRESET_NAMES = ("track", "quick", "paper")
+DEFAULT_PRESET = "track"  # what `train` trains when no --preset is given
 DEVICE = re.compile(r"cpu|cuda(:\d+)?")
 RUN_RANGES = {
     "seed": Range(0, 2**63 - 1),  # numpy's SeedSequence takes no negative seeds
@@ -136,6 +140,18 @@ class RunConfig:
         return build_dataclass(cls, d | sub)
 
 
+_QUICK_TD3 = TD3Config(
+    total_steps=60_000,
+    warmup_steps=2_000,
+    batch_size=128,
+    buffer_size=200_000,
+    actor_lr=1e-3,
+    critic_lr=1e-3,
+    tau=0.005,
+    train_every=2,
+    preact_reg=1e-2,  # keeps a saturated actor able to turn (method §5): all four actors alike
+)
+
 PRESETS = {
     "paper": RunConfig(),
     "quick": RunConfig(
@@ -144,19 +160,29 @@ PRESETS = {
         eval_every=5_000,
         eval_episodes=10,
         checkpoint_every=5_000,
-        td3=TD3Config(
-            total_steps=60_000,
-            warmup_steps=2_000,
-            batch_size=128,
-            buffer_size=200_000,
-            actor_lr=1e-3,
-            critic_lr=1e-3,
-            tau=0.005,
-            train_every=2,
-            preact_reg=1e-2,  # keeps a saturated actor able to turn (method §5): all four actors alike
-        ),
+        td3=_QUICK_TD3,
+    ),
+    # the fastest recipe measured for tracking (RESULTS.md shac_no_value, default_train): SHAC in the
+    # twin with no value function — the exact gradient of each 8-step window's rewards (method §9,
+    # "the tracking recipe") — on the tracking task; `--algo td3` on it is TD3 in the twin, quick's TD3
+    "track": RunConfig(
+        preset="track",
+        algo="shac",
+        sim="kinematic",
+        num_envs=16,
+        prior="urdf",
+        eval_every=20_000,
+        eval_episodes=20,
+        checkpoint_every=20_000,
+        td3=replace(_QUICK_TD3, total_steps=100_000),
+        task=make_task("tracking"),
+        shac=SHACConfig(horizon=8, bootstrap_grad=0.0, critic_iterations=0, actor_lr=2e-4),
     ),
 }
+# what choosing SHAC (`--algo shac`) on a TD3 preset changes where not given: SHAC needs the twin,
+# and a window is h·E transitions (16 · 16 = 256), so its schedule counts in larger steps
+SHAC_ON_TD3 = {"sim": "kinematic", "num_envs": 16, "total_steps": 200_000, "eval_every": 20_000,
+               "checkpoint_every": 20_000}  # fmt: skip
 
 _SECTIONS = {"td3": TD3Config, "net": NetConfig, "task": TaskConfig, "shac": SHACConfig}
 

@@ -87,7 +87,8 @@ def make_recordings(work: Path, run: Path | None, robot: str, steps: int, algo: 
     if structprior(["build", robot, "--out", str(work / "prior.json"), "--rerun", str(rec["prior"])]) != 0:
         raise StructPriorError("structprior build failed")
     fresh = work / "run"
-    argv = ["--robot", robot, "--actor", "gt", "--algo", algo, "--sim", "kinematic", "--task", "tracking",
+    argv = ["--preset", "quick", "--robot", robot, "--actor", "gt", "--algo", algo, "--sim", "kinematic",
+            "--task", "tracking",
             "--threads", "1", "--steps", str(steps), "--eval-every", str(max(steps // 10, 100)),
             "--eval-episodes", "5", "--out", str(fresh), "--rerun"]  # fmt: skip
     if algo == "td3" and steps < 10_000:  # a short demo run: leave it some learning steps after the preset's warm-up

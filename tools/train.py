@@ -51,7 +51,7 @@ from tools.checkpoint import (
     run_lock,
 )
 from tools.common import run_cli, set_threads
-from tools.config import ALGOS, PRESETS, SIMS, RunConfig, preset, split_overrides
+from tools.config import ALGOS, DEFAULT_PRESET, PRESETS, SHAC_ON_TD3, SIMS, RunConfig, preset, split_overrides
 from tools.trainer import (
     Trainer,
     build_trainer,
@@ -69,8 +69,6 @@ LOGS = ("metrics.jsonl", "episodes.jsonl")
 CONFIG_FLAGS = ("preset", "task", "seed", "out", "sim", "num_envs", "updates_per_step", "warmup", "batch_size",
                 "eval_every", "eval_episodes", "checkpoint_every", "set", "compile", "algo", "init_from")  # fmt: skip
 TD3_FLAGS = ("updates_per_step", "warmup", "batch_size")  # settings SHAC does not have (it has shac.*)
-# what --algo shac changes when not given (a window is h·E = 256 transitions; GT runs ~700 per second on one core)
-SHAC_DEFAULTS = {"sim": "kinematic", "num_envs": 16, "steps": 200_000, "eval_every": 20_000, "checkpoint_every": 20_000}
 
 
 def pick_device(name: str) -> str:
@@ -137,20 +135,26 @@ def new_config(args) -> RunConfig:
     """The run's whole config from the flags and --set, checked, before any file is touched."""
     source = init_source(args) if args.init_from is not None else None
     args.robot, args.actor = args.robot or "iiwa", args.actor or "gt"
-    if args.algo == "shac":
+    name = args.preset or DEFAULT_PRESET
+    base = PRESETS[name]
+    algo = args.algo or base.algo
+    if algo == "shac":
         td3_only = [f"--{f.replace('_', '-')}" for f in TD3_FLAGS if getattr(args, f) is not None]
         if td3_only:
-            raise StructPriorError(f"{td3_only[0]} is a TD3 setting; SHAC's are shac.* (--set shac.horizon=32 ...)")
-        for flag, value in SHAC_DEFAULTS.items():
-            if getattr(args, flag) is None:
-                setattr(args, flag, value)
-    over = {"robot": args.robot, "actor": args.actor, "device": pick_device(args.device or "auto")}
-    over["algo"] = args.algo or "td3"
-    # SHAC needs the twin; the robot-agnostic actor trains there by default (several arms at once)
-    twin_first = args.algo == "shac" or args.actor in AGNOSTIC_ACTORS
-    sim = args.sim or ("kinematic" if twin_first else "pybullet")
-    # several arms in PyBullet: one env per arm unless told (each vector step steps them in turn)
-    envs = args.num_envs or (args.robot.count(",") + 1 if sim == "pybullet" and "," in args.robot else 1)
+            why = "" if args.algo else f" and preset {name} trains SHAC (for TD3 add --algo td3)"
+            raise StructPriorError(f"{td3_only[0]} is a TD3 setting{why}; SHAC's are shac.* (--set shac.horizon=32)")
+    over = {"robot": args.robot, "actor": args.actor, "device": pick_device(args.device or "auto"), "algo": algo}
+    if algo == "shac" and base.algo != "shac":  # SHAC on a TD3 preset: its schedule (tools.config)
+        over |= SHAC_ON_TD3
+    # the robot-agnostic actor trains in the twin by default (several arms at once), as SHAC must
+    sim = args.sim or ("kinematic" if algo == "shac" or args.actor in AGNOSTIC_ACTORS else base.sim)
+    arms = args.robot.count(",") + 1
+    if args.num_envs:
+        envs = args.num_envs
+    elif sim == "pybullet" and arms > 1:  # one env per arm (each vector step steps them in turn)
+        envs = arms
+    else:  # the preset's (or SHAC's) count, at least one env per arm
+        envs = max(over.get("num_envs", base.num_envs if sim == base.sim else 1), arms)
     over |= {"sim": sim, "num_envs": envs, "compile": args.compile}
     flags = {
         "seed": "seed",
@@ -165,7 +169,7 @@ def new_config(args) -> RunConfig:
     over |= {key: getattr(args, flag) for flag, key in flags.items() if getattr(args, flag) is not None}
     over |= parse_sets(args.set)
     robot_over = split_overrides(over)[2]
-    cfg = preset(args.preset or "quick", args.task, **{k: v for k, v in over.items() if not k.startswith("robot.")})
+    cfg = preset(name, args.task, **{k: v for k, v in over.items() if not k.startswith("robot.")})
     check_device(cfg.device)
     try:
         cfg = resolve_config(cfg, robot_over)
@@ -225,7 +229,8 @@ def check_init_source(src: str, src_cfg: RunConfig, ck: dict, cfg: RunConfig) ->
 
 
 def default_out(cfg: RunConfig) -> Path:
-    task = "" if cfg.task.variant == "paper" else f"_{cfg.task.variant}"
+    """runs/ROBOT_ACTOR_PRESET[_TASK]_seedS, TASK where the task is not the preset's own."""
+    task = "" if cfg.task.variant == PRESETS[cfg.preset].task.variant else f"_{cfg.task.variant}"
     specs = cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec]
     names = "+".join(s["name"] for s in specs)
     return Path(f"runs/{names}_{cfg.actor}_{cfg.preset}{task}_seed{cfg.seed}")
@@ -470,8 +475,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", default=None, help="registered robot name or path to a serial-arm URDF (default iiwa)")
     p.add_argument("--actor", choices=[*ACTORS, *AGNOSTIC_ACTORS], default=None,
                    help="default gt; ugt: the robot-agnostic GT (several robots: --robot iiwa,panda,ur5)")  # fmt: skip
-    p.add_argument("--preset", choices=list(PRESETS), default=None, help="default quick")
-    p.add_argument("--task", choices=list(TASKS), default=None, help="task variant (default: the preset's, paper)")
+    p.add_argument("--preset", choices=list(PRESETS), default=None,
+                   help=f"default {DEFAULT_PRESET} (SHAC, tracking task); quick: TD3; paper: Tables 1–2")  # fmt: skip
+    p.add_argument("--task", choices=list(TASKS), default=None, help="task (default: the preset's)")
     p.add_argument("--steps", type=int, help="total environment steps")
     p.add_argument("--seed", type=int, default=None, help="default 0")
     p.add_argument("--out", help="run directory (default runs/ROBOT_ACTOR_PRESET[_TASK]_seedS)")

@@ -32,9 +32,9 @@ import torch
 from hostile import Result, api, case, cli
 
 ROOT = Path(__file__).resolve().parents[2]
-# every train command: the twin, 2 envs, tiny networks, one held-out episode
+# every train command: the quick preset's TD3 in the twin, 2 envs, tiny networks, one held-out episode
 TINY = [
-    "--sim", "kinematic", "--num-envs", "2", "--threads", "1", "--actor", "mlp", "--device", "cpu",
+    "--preset", "quick", "--sim", "kinematic", "--num-envs", "2", "--threads", "1", "--actor", "mlp", "--device", "cpu",
     "--warmup", "100", "--batch-size", "16", "--eval-episodes", "1",
     "--set", "mlp_hidden=32", "--set", "critic_hidden=32",
 ]  # fmt: skip
@@ -846,7 +846,8 @@ def _ran_exactly(step: int):
 @case(5, expect="handled", check=_ran_exactly(300))
 def steps_300_runs_300_pybullet(tmp: Path) -> Result:
     """PyBullet episodes last 200 steps: the run must still stop at the 300 asked for."""
-    return cli("train", ["--sim", "pybullet", "--actor", "mlp", "--device", "cpu", "--threads", "1",
+    return cli("train", ["--preset", "quick", "--sim", "pybullet", "--actor", "mlp", "--device", "cpu",
+                         "--threads", "1",
                          "--steps", "300", "--warmup", "300", "--eval-every", "300", "--eval-episodes", "1",
                          "--set", "mlp_hidden=32", "--set", "critic_hidden=32", "--out", tmp / "run"])  # fmt: skip
 
