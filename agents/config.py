@@ -98,15 +98,15 @@ DEPTH = Range(1, 64)
 class NetConfig:
     """Table 1 sizes."""
 
-    mlp_hidden: int = 256
-    gnn_hidden: int = 64  # d_g
-    gnn_layers: int = 2
-    d_model: int = 128
-    heads: int = 4
-    ff_dim: int = 256
-    layers: int = 2
-    head_hidden: int = 256
-    critic_hidden: int = 256
+    mlp_hidden: int = 256  # width of the MLP actor's hidden layers
+    gnn_hidden: int = 64  # d_g, the GNN actor's node feature width
+    gnn_layers: int = 2  # message-passing layers of the GNN actor
+    d_model: int = 128  # token width of the Transformer and GT actors
+    heads: int = 4  # attention heads H (d_model must be a multiple)
+    ff_dim: int = 256  # feed-forward width inside each attention layer
+    layers: int = 2  # attention layers of the Transformer and GT actors
+    head_hidden: int = 256  # width of the action head after the attention layers
+    critic_hidden: int = 256  # width of TD3's twin Q critics
 
     def __post_init__(self):
         depth = {"gnn_layers", "layers"}
@@ -122,21 +122,21 @@ class NetConfig:
 class TD3Config:
     """Table 2 (method §5)."""
 
-    total_steps: int = 500_000
-    warmup_steps: int = 25_000
-    batch_size: int = 512
-    buffer_size: int = 500_000
-    actor_lr: float = 1e-5
-    critic_lr: float = 1e-5
-    gamma: float = 0.99
-    tau: float = 0.003
-    policy_delay: int = 2
-    exploration_noise: float = 0.1  # × a_max
-    policy_noise: float = 0.2  # σ, × a_max
-    noise_clip: float = 0.5  # c, × a_max
-    action_reg: float = 0.001  # λ, on (π/a_max)²
+    total_steps: int = 500_000  # environment transitions of the run (TD3 and SHAC alike)
+    warmup_steps: int = 25_000  # uniform-random actions before the first update
+    batch_size: int = 512  # transitions per update
+    buffer_size: int = 500_000  # replay buffer capacity, transitions
+    actor_lr: float = 1e-5  # Adam learning rate of the actor
+    critic_lr: float = 1e-5  # Adam learning rate of the critics
+    gamma: float = 0.99  # discount γ
+    tau: float = 0.003  # τ of the target networks' soft update
+    policy_delay: int = 2  # critic updates per actor update d
+    exploration_noise: float = 0.1  # σ of the Gaussian exploration noise, × a_max
+    policy_noise: float = 0.2  # σ of the target-policy smoothing noise, × a_max
+    noise_clip: float = 0.5  # c, the smoothing noise's clip, × a_max
+    action_reg: float = 0.001  # λ of the actor loss's action penalty λ mean((π/a_max)²)
     preact_reg: float = 0.0  # λ_u, on the pre-tanh output u² (ours; 0 = the paper's loss)
-    grad_clip: float = 1.0
+    grad_clip: float = 1.0  # max gradient norm of each update
     train_every: int = 1  # env steps per update round (PyBullet)
     updates_per_round: int = 1  # updates per round; with the kinematic twin: per vector step
     # transitions after the warm-up in which only the critics learn (ours; 0 = the paper's): an actor

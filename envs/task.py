@@ -40,21 +40,21 @@ class TaskConfig:
     variant: str = "paper"  # which observation and reward: see VARIANT_FIELDS / reward_terms
     time_step: float = 1.0 / 240.0  # s, PyBullet physics step
     physics_steps: int = 10  # per control step → 24 Hz control
-    episode_steps: int = 200  # truncation
+    episode_steps: int = 200  # control steps per episode (then truncated)
     reference_horizon: int = 200  # T of p_ref(t) = p_0 + min(t/T, 1)(g − p_0)
-    success_threshold: float = 0.05  # m
-    w_goal: float = 0.3
-    w_track: float = 0.4
-    w_success: float = 0.3
+    success_threshold: float = 0.05  # m: success is coming this close to g
+    w_goal: float = 0.3  # weight of r_goal (reaching g)
+    w_track: float = 0.4  # weight of r_track (following p_ref)
+    w_success: float = 0.3  # weight of r_success (within success_threshold of g)
     w_track_lin: float = 0.0  # tracking variant: linear tracking penalty r_track_lin = −e / track_lin_scale
     w_smooth: float = 0.0  # tracking variant: action continuity r_smooth = −||a − a_prev||² / (N a_max²)
-    goal_exp_scale: float = 10.0  # r_goal = −tanh(d) + exp(−10 d)
-    track_exp_scale: float = 5.0  # r_track = exp(−5 e), e = ||p_ee − p_ref||
-    track_lin_scale: float = 0.1  # m
+    goal_exp_scale: float = 10.0  # k of r_goal = −tanh(d) + exp(−k d), d = ||p_ee − g||
+    track_exp_scale: float = 5.0  # k of r_track = exp(−k e), e = ||p_ee − p_ref||
+    track_lin_scale: float = 0.1  # m, the scale of r_track_lin
     default_force: float = 150.0  # N·m when the URDF gives no effort
-    gravity: float = -9.81
+    gravity: float = -9.81  # m/s², PyBullet's z gravity
     init_noise_std: float = 0.0  # σ_q of the initial joint perturbation (stability study), rad
-    terminate_on_success: bool = False
+    terminate_on_success: bool = False  # end the episode (terminated) on success
     min_target_distance: float = 0.10  # m from the home end-effector position (ours: no trivial episodes)
     max_target_tries: int = 20000  # FK samples before the target box is declared unreachable
 

@@ -64,19 +64,19 @@ CHOICES = {
 @dataclass(frozen=True)
 class RunConfig:
     robot: str = "iiwa"  # registered name or URDF path; several, comma-separated, for actor ugt
-    actor: str = "gt"  # mlp | gnn | transformer | gt
-    algo: str = "td3"  # td3 | shac (see the module docstring)
-    preset: str = "paper"
-    seed: int = 0
-    device: str = "cpu"
+    actor: str = "gt"  # the policy network: the paper's four (method §3–4), or ugt, the robot-agnostic GT (§11)
+    algo: str = "td3"  # learner: TD3 (method §5) or SHAC through the twin's gradients (§9)
+    preset: str = "paper"  # the preset this config started from (train --preset), recorded
+    seed: int = 0  # seeds networks, exploration, targets drawn in training and the twin
+    device: str = "cpu"  # torch device of the networks (and of the twin)
     sim: str = "pybullet"  # training simulator: "pybullet" (E PyBullet envs) or "kinematic" (the twin)
     num_envs: int = 1  # E: environments stepped together
     compile: bool = False  # torch.compile actor, critics and (twin) the env step
     prior: str = "auto"  # prior preset: "urdf", "paper" or "auto" (see module docstring)
     eval_every: int = 10_000  # transitions between held-out evaluations (always in PyBullet)
-    eval_episodes: int = 20
+    eval_episodes: int = 20  # held-out targets per evaluation (reset(seed=1_000_000 + i))
     checkpoint_every: int = 10_000  # transitions between checkpoints (at the next checkpointable step)
-    net: NetConfig = field(default_factory=NetConfig)
+    net: NetConfig = field(default_factory=NetConfig)  # network sizes (net.*)
     td3: TD3Config = field(default_factory=TD3Config)
     task: TaskConfig = field(default_factory=TaskConfig)
     shac: SHACConfig = field(default_factory=SHACConfig)

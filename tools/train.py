@@ -409,6 +409,11 @@ def start(args, cfg: RunConfig, run_dir: Path, ck: dict | None, init: dict | Non
 
 def _main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    if args.settings:
+        from tools.settings import text
+
+        print(text(args.preset or DEFAULT_PRESET))
+        return 0
     for name in (
         "steps",
         "warmup",
@@ -508,6 +513,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint-every", type=int)
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field (repeatable)")
     p.add_argument("--rerun", action="store_true", help="also write a Rerun recording into the run directory")
+    p.add_argument("--settings", action="store_true",
+                   help="print every --set key with the preset's value, allowed values and help, and exit")  # fmt: skip
     return p
 
 

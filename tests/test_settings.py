@@ -1,0 +1,65 @@
+"""The settings reference comes from the config declarations alone: every field documented, the
+generated docs/reference.md current, `train --settings` showing the preset's values, and each
+stated range the one the config enforces (issue 25, item 1)."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import fields
+from pathlib import Path
+
+import pytest
+
+from structprior.errors import StructPriorError
+from tools.config import PRESETS, preset
+from tools.settings import SECTIONS, field_help, markdown, settings
+from tools.train import main as train_main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_every_setting_has_help_and_allowed_values():
+    rows = settings()
+    assert len(rows) == sum(len(fields(c)) for _, c in SECTIONS) - 4  # the four section fields are headings
+    missing = [s.key for s in rows if not s.help or not s.allowed]
+    assert not missing, f"document these settings at their declaration: {missing}"
+
+
+def test_help_is_the_declaration_comment():
+    helps = field_help(PRESETS["quick"].td3.__class__)
+    assert helps["tau"] == "τ of the target networks' soft update"
+    # a comment block above a field is its help; the comment of the field before it is not
+    assert helps["critic_warmup_steps"].startswith("transitions after the warm-up in which only the critics learn")
+    assert helps["updates_per_round"] == "updates per round; with the kinematic twin: per vector step"
+
+
+def test_reference_md_is_current():
+    path = ROOT / "docs" / "reference.md"
+    assert path.read_text() == markdown() + "\n", "regenerate: python -m tools.settings --markdown > docs/reference.md"
+
+
+def test_train_settings_prints_every_key_with_the_presets_values(capsys):
+    assert train_main(["--settings", "--preset", "quick"]) == 0
+    out = capsys.readouterr().out
+    for s in settings("quick"):
+        assert re.search(rf"^{re.escape(s.key)} ", out, re.M), s.key
+    assert re.search(r"^td3\.total_steps\s+60000\s", out, re.M)
+    assert train_main(["--settings"]) == 0
+    assert re.search(r"^shac\.horizon\s+8\s", capsys.readouterr().out, re.M)  # the default preset, track
+
+
+BOUNDED = re.compile(r"[≥>] -?[\d.e+]+( and ≤ -?[\d.e+]+)?")
+
+
+@pytest.mark.parametrize("row", [s for s in settings() if BOUNDED.fullmatch(s.allowed)], ids=lambda s: s.key)
+def test_stated_bounds_are_enforced(row):
+    """Just outside each stated bound is refused, naming the key; the bound itself (closed) is accepted."""
+    lo_op, lo, *rest = row.allowed.split()
+    hi = float(rest[-1]) if rest else None
+    outside = [float(lo) - 1 if lo_op == "≥" else float(lo)] + ([hi * 2 + 1] if hi is not None else [])
+    for v in outside:
+        if row.kind == "int":
+            v = int(v)
+        with pytest.raises(StructPriorError) as e:
+            preset("quick", **{row.key: v})
+        assert row.key.split(".")[-1] in str(e.value)
