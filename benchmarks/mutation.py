@@ -53,6 +53,7 @@ TESTS = [
     "tests/test_run_safety.py", "tests/test_dls.py", "tests/test_pinned_maths.py", "tests/test_properties.py",
     "tests/test_learner_maths.py", "tests/test_aggregate_stats.py", "tests/test_refusals.py",
     "tests/test_shac_details.py", "tests/test_prior_files.py", "tests/test_task_contracts.py",
+    "tests/test_twin_contracts.py",
 ]  # fmt: skip
 # functions that draw, parse a command line or copy files: no equation in them. Their mutants are run
 # and shown in the "whole module" rows; the "maths" rows leave them out.
