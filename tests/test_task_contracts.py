@@ -184,3 +184,40 @@ def test_unreachable_box_message_formats_the_box():
         "≥ 0.1 m from home; choose a box in the workspace"
     )
     assert T._fmt([0.12345, 10, -3]) == "(0.123, 10, -3)"
+
+
+def test_unknown_names_are_capped_at_200_characters():
+    msg = refusal(T._check_names, {"k" * 300: 1})
+    shown = msg.removeprefix("unknown task field ").split(";")[0]
+    assert shown == "k" * 199 + "…"
+    assert refusal(T._check_names, {"k" * 200: 1}).startswith(f"unknown task field {'k' * 200};")
+
+
+def test_layout_carries_units_and_meanings():
+    layout = T.observation_layout(T.make_task("tracking"), 7)
+    assert [f.unit for f in layout.fields] == ["rad", "rad/s", "m", "m", "1", "cm", "rad/s"]
+    assert all(f.meaning == T.FIELDS[f.name].meaning for f in layout.fields)
+
+
+def test_task_functions_take_any_batch_shape():
+    """(B, E, 3) batches: every reduction is over the last axis, so a 3-D batch is E arms B times."""
+    g = torch.Generator().manual_seed(0)
+    p_ee, p_ref, goal = (torch.randn(2, 4, 3, generator=g, dtype=torch.float64) for _ in range(3))
+    cfg = T.make_task("tracking")
+    a, a_prev = torch.randn(2, 4, 7, dtype=torch.float64), torch.zeros(2, 4, 7, dtype=torch.float64)
+    r, parts = T.reward(cfg, p_ee, p_ref, goal, a, a_prev, 1.5)
+    assert r.shape == (2, 4)
+    for b in range(2):
+        rb, pb = T.reward(cfg, p_ee[b], p_ref[b], goal[b], a[b], a_prev[b], 1.5)
+        torch.testing.assert_close(r[b], rb)
+        torch.testing.assert_close(parts["distance"][b], (p_ee[b] - goal[b]).norm(dim=-1))
+    box_low, box_high = -torch.ones(3, dtype=torch.float64), torch.ones(3, dtype=torch.float64)
+    ok = T.target_ok(cfg, p_ee, box_low, box_high, torch.zeros(3, dtype=torch.float64))
+    assert ok.shape == (2, 4)
+    for b in range(2):
+        assert torch.equal(ok[b], T.target_ok(cfg, p_ee[b], box_low, box_high, torch.zeros(3, dtype=torch.float64)))
+    snap = T.Snapshot(
+        torch.zeros(2, 4, 7), torch.zeros(2, 4, 7), p_ee.float(), goal.float(), p_ee.float(), torch.zeros(2, 4), None
+    )
+    obs = T.observe(T.make_task("paper"), snap)
+    assert obs.shape == (2, 4, 20) and torch.equal(obs[..., 14:17], p_ee.float())

@@ -54,7 +54,7 @@ def test_a_float64_twin_keeps_float64_state(twin64):
     assert obs.dtype == torch.float32 and r.dtype == torch.float32 and env.q.dtype == torch.float64
 
 
-def _first_targets(env, seed: int) -> torch.Tensor:
+def _first_targets(env, seed: int, state: bool = False):
     """The targets a reset with this torch seed draws: rounds of uniform in-limit joints, FK, the box
     and distance test, kept in draw order (envs.task.sample_targets)."""
     g, found, k = torch.Generator().manual_seed(seed), [], env.num_envs
@@ -63,7 +63,7 @@ def _first_targets(env, seed: int) -> torch.Tensor:
         p = env.fk(env.lower + u * (env.upper - env.lower))
         near = (p - env.home_ee).norm(dim=-1) >= env.cfg.min_target_distance
         found.append(p[(p >= env.box_low).all(-1) & (p <= env.box_high).all(-1) & near])
-    return torch.cat(found)[:k]
+    return (torch.cat(found)[:k], g.get_state()) if state else torch.cat(found)[:k]
 
 
 def test_seed_picks_the_target_stream_and_large_seeds_fold(twin64):
@@ -80,6 +80,15 @@ def test_seed_picks_the_target_stream_and_large_seeds_fold(twin64):
     fresh = KinematicTrackingVectorEnv("iiwa", num_envs=5, dtype=torch.float64)
     fresh.reset()  # a fresh twin's generator starts at seed 0
     torch.testing.assert_close(fresh.goal, _first_targets(fresh, 0), rtol=0, atol=0)
+
+
+def test_target_rounds_draw_four_per_missing_target():
+    """Each round draws max(4 × missing, 256) configurations: the generator ends where that rule says
+    (the targets themselves come in draw order whatever the round sizes)."""
+    env = KinematicTrackingVectorEnv("ur5", num_envs=300, dtype=torch.float64)
+    env.reset(seed=6)
+    goals, state = _first_targets(env, 6, state=True)
+    assert torch.equal(env.goal, goals) and torch.equal(env.gen.get_state(), state)
 
 
 def test_reset_starts_at_home_at_rest_and_reports_reference_and_distance(twin64):
