@@ -30,7 +30,7 @@ import numpy as np
 
 from structprior.errors import StructPriorError, printable
 from structprior.files import atomic_write_text
-from tools.common import run_cli
+from tools.common import check_reps, read_jsonl, run_cli
 
 SCHEMA = "structprior.study_aggregate"
 VERSION = 1
@@ -63,26 +63,23 @@ MAIN = "gt"  # the paper's actor: probability of improvement is GT's over each o
 
 # --- reading a study --------------------------------------------------------------------------------
 def _rows(path: Path) -> list[dict]:
-    rows = []
-    if path.is_file():
-        for line in path.read_text(errors="replace").splitlines():
-            with contextlib.suppress(ValueError):
-                r = json.loads(line)
-                if isinstance(r, dict) and type(r.get("step")) is int:
-                    rows.append(r)
-    return rows
+    """metrics.jsonl's evaluation rows; a line that is not one (torn, hand-edited) is left out."""
+    try:
+        return read_jsonl(path, numeric=True)[0]
+    except StructPriorError:  # not a regular file: the trial counts as unfinished
+        return []
 
 
 def _json(path: Path):
     try:
         return json.loads(path.read_text()) if path.is_file() else None
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return None
 
 
 def load_study(study_dir: Path) -> dict:
     """{"grid", "trials": [{name, robot, task, algo, actor, seed, final, curve, ref, eval}], "missing"}."""
-    from tools.study import STUDY_FILE, read_eval, read_study_file
+    from tools.study import STUDY_FILE, read_eval, read_study_file, trial_dir
 
     grid = read_study_file(study_dir)
     doc = _json(study_dir / STUDY_FILE)
@@ -90,11 +87,15 @@ def load_study(study_dir: Path) -> dict:
         raise StructPriorError(f"{study_dir} holds no study ({STUDY_FILE}); run `study {study_dir} ...` first")
     trials, missing = [], []
     for name in doc["trials"]:
-        run = study_dir / "trials" / str(name)
+        run = trial_dir(study_dir, name)
         ev, cfg = read_eval(run), _json(run / "config.json")
         rows = _rows(run / "metrics.jsonl")
         if ev is None or ev.get("trial") != name or not rows or rows[-1]["step"] != ev.get("step") or cfg is None:
             missing.append(name)
+            continue
+        kinds = {"robot": str, "task": str, "actor": str, "seed": int, "step": int}
+        if not isinstance(cfg, dict) or not all(type(ev.get(k)) is t for k, t in kinds.items()):
+            missing.append(name)  # a hand-edited study_eval.json: made again when the study runs
             continue
         algo = cfg.get("algo", str(name).split("_")[-3] if str(name).count("_") >= 4 else "td3")
         trials.append({
@@ -663,6 +664,7 @@ def aggregate_study(study_dir: str | Path, reps: int = 2000, results: str | Path
     """Aggregate the finished trials of ``study_dir`` into ``study_dir/aggregate`` (and ``results``).
     Returns the aggregate with ``table`` (Markdown) and ``out`` (the folder) added."""
     study_dir = Path(study_dir)
+    check_reps(reps)
     study = load_study(study_dir)
     if not study["trials"]:
         raise StructPriorError(f"{study_dir}: no trial has finished yet; nothing to aggregate")
@@ -703,8 +705,7 @@ def _main(argv: list[str] | None = None) -> int:
     p.add_argument("--results", type=Path)
     p.add_argument("--no-figures", action="store_true")
     args = p.parse_args(argv)
-    if args.reps < 100:
-        raise StructPriorError(f"--reps must be at least 100, got {args.reps}")
+    check_reps(args.reps)
     if not args.study_dir.is_dir():
         raise StructPriorError(f"{printable(str(args.study_dir), 200)} is not a study directory")
     agg = aggregate_study(args.study_dir, args.reps, args.results, figures=not args.no_figures)

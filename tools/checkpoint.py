@@ -185,9 +185,10 @@ def load_checkpoint(path_or_dir: str | Path, robot: str | None = None, actor: st
 
 # --- run directories ------------------------------------------------------------------------------
 @contextlib.contextmanager
-def run_lock(run_dir: Path) -> Iterator[None]:
-    """Hold the exclusive lock of ``run_dir`` (refuse, naming the holder's PID, if another has it)."""
-    path = run_dir / LOCK_NAME
+def run_lock(run_dir: Path, name: str = LOCK_NAME, command: str = "train") -> Iterator[None]:
+    """Hold the exclusive lock ``name`` of ``run_dir`` (refuse, naming the holder's PID, if another
+    ``command`` has it): a run's (train) or a study's (study)."""
+    path = run_dir / name
     try:  # O_NOFOLLOW: a planted symlink must not make us truncate some other file
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
     except OSError as exc:
@@ -202,7 +203,8 @@ def run_lock(run_dir: Path) -> Iterator[None]:
             pid = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
             who = f"PID {pid}" if pid.isdigit() else "another process"
             raise StructPriorError(
-                f"run directory {run_dir} is in use by another train ({who}); wait for it to end or stop it first"
+                f"{'run' if command == 'train' else command} directory {run_dir} is in use by another {command} "
+                f"({who}); wait for it to end or stop it first"
             ) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import sys
 import tempfile
@@ -165,3 +166,39 @@ def run_cli(main: Callable[[list[str] | None], int], prog: str) -> Callable[[lis
             return 130
 
     return wrapped
+
+
+MAX_REPS = 100_000  # bootstrap resamples: 2000 give CIs to ~1 %; 10⁹ would need ~7 GiB per statistic
+
+
+def check_reps(reps: int) -> int:
+    """``--reps`` of study and aggregate: a number of bootstrap resamples in [100, MAX_REPS]."""
+    if not 100 <= reps <= MAX_REPS:
+        raise StructPriorError(f"--reps must be between 100 and {MAX_REPS}, got {reps}")
+    return reps
+
+
+def read_jsonl(path: Path, numeric: bool = False) -> tuple[list[dict], int]:
+    """The rows of a run log (JSON objects with an integer ``step``; with ``numeric``, every other
+    value a real number or null, as in metrics.jsonl) and how many lines were not rows: a kill
+    mid-append leaves a torn last line, and a log is not worth refusing a resume over. The one
+    reader of ``metrics.jsonl`` and ``episodes.jsonl``."""
+    if not path.exists():
+        return [], 0
+    if not path.is_file():  # a pipe would block the read forever
+        raise StructPriorError(f"{path} is not a regular file; move it away, then run again")
+    rows, bad = [], 0
+    for line in path.read_bytes().decode("utf-8", "replace").splitlines():
+        try:
+            row = json.loads(line)
+        except (ValueError, RecursionError):
+            row = None
+        if isinstance(row, dict) and type(row.get("step")) is int and (not numeric or all(map(_number, row.values()))):
+            rows.append(row)
+        else:
+            bad += line.strip() != ""
+    return rows, bad
+
+
+def _number(v) -> bool:
+    return v is None or (isinstance(v, int | float) and not isinstance(v, bool))

@@ -32,6 +32,7 @@ import json
 import logging
 import math
 import os
+import re
 import resource
 import signal
 import sys
@@ -45,7 +46,7 @@ from pathlib import Path
 import robots
 from structprior.errors import StructPriorError, printable
 from structprior.files import atomic_write_text
-from tools.common import run_cli
+from tools.common import check_reps, run_cli
 
 # torch, the actors and the task (agents, envs, tools.config) are imported where needed, so a Ray
 # worker that only waits on its trial's child process stays small
@@ -144,6 +145,9 @@ class StudyGrid:
         for s in self.seeds:
             if not 0 <= s < 2**63:
                 raise StructPriorError(f"seeds must be integers in [0, 2^63), got {s}")
+        for k in ("preset", "sim", "device"):
+            if not isinstance(getattr(self, k), str):
+                raise StructPriorError(f"{k} must be a name, got {printable(repr(getattr(self, k)), 80)}")
         if self.preset not in PRESETS:
             raise StructPriorError(f"unknown preset '{printable(str(self.preset), 80)}'; known: {', '.join(PRESETS)}")
         if self.sim not in SIMS:
@@ -160,12 +164,33 @@ class StudyGrid:
                 raise StructPriorError(f"{k} must be an integer ≥ {low}, got {printable(repr(v), 80)}")
         if not isinstance(self.set, dict):
             raise StructPriorError("set must be a table of config overrides")
+        for key in self.set:
+            owner = GRID_KEYS.get(str(key).rpartition(".")[2])
+            if owner:
+                raise StructPriorError(f"set {printable(str(key), 80)}=… would override the grid's {owner} for every "
+                                       f"trial (trial names would lie); give --{owner.replace('_', '-')} instead")  # fmt: skip
+        if self.stability_episodes is not None and self.stability_episodes > 10_000:
+            raise StructPriorError(f"stability_episodes must be at most 10000 (as evaluate's episodes), "
+                                   f"got {self.stability_episodes}")  # fmt: skip
         return self
+
+
+# --set keys that name what the grid itself sets (bare, or after a dot: td3.total_steps, task.variant)
+GRID_KEYS = {"seed": "seeds", "robot": "robots", "actor": "actors", "algo": "algos", "variant": "tasks",
+             "preset": "preset", "sim": "sim", "num_envs": "num_envs", "device": "device", "total_steps": "steps",
+             "warmup_steps": "warmup", "batch_size": "batch_size", "eval_every": "eval_every",
+             "eval_episodes": "eval_episodes", "checkpoint_every": "checkpoint_every"}  # fmt: skip
 
 
 def _sets(v, where: str) -> dict:
     """``set``: a table {key: value} or a list of "KEY=VALUE" strings (as ``train --set``)."""
     if isinstance(v, dict):
+        for k, x in v.items():
+            try:  # a TOML date or time is no config value: every --set value is JSON
+                json.dumps(x, allow_nan=False)
+            except (TypeError, ValueError, RecursionError):
+                raise StructPriorError(f"{where}: set {printable(str(k), 80)} = {printable(repr(x), 80)} is not a "
+                                       "config value (a number, string, boolean or list of them)") from None  # fmt: skip
         return {str(k): x for k, x in v.items()}
     if isinstance(v, list | tuple):
         out = {}
@@ -298,10 +323,25 @@ def read_eval(run_dir: Path) -> dict | None:
     path = Path(run_dir) / EVAL_NAME
     try:
         d = json.loads(path.read_text()) if path.is_file() else None
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return None
     ok = isinstance(d, dict) and d.get("schema") == EVAL_SCHEMA and d.get("version") == EVAL_VERSION
     return d if ok and isinstance(d.get("final"), dict) else None
+
+
+TRIAL_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")  # what plan() names: ROBOT_TASK_ALGO_ACTOR_seedS
+
+
+def trial_dir(study_dir: Path, name) -> Path:
+    """STUDY/trials/NAME for a trial name read from a file, checked: a name plan() could give, and a
+    real folder inside the study (a symlink there would lead reads and writes out of it)."""
+    if not isinstance(name, str) or not TRIAL_NAME.fullmatch(name) or ".." in name:
+        raise StructPriorError(f"{Path(study_dir) / STUDY_FILE} names a trial {printable(repr(name), 80)}, which is "
+                               "no trial name; the file was edited: restore it, or run the study again")  # fmt: skip
+    for p in (Path(study_dir) / "trials", Path(study_dir) / "trials" / name):
+        if p.is_symlink():
+            raise StructPriorError(f"{p} is a symlink; a study's trials live inside it: remove the link")
+    return Path(study_dir) / "trials" / name
 
 
 def trial_done(trial: Trial) -> bool:
@@ -334,7 +374,7 @@ def read_study_file(study_dir: Path) -> StudyGrid | None:
         if not isinstance(d, dict) or d.get("schema") != SCHEMA:
             raise ValueError("not a study file")
         return StudyGrid.from_dict(d["grid"], where=str(path))
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, RecursionError) as exc:
         raise StructPriorError(f"{path} is not a readable study file ({printable(str(exc), 200)}); "
                                "fix or remove it, or pick another study directory") from None  # fmt: skip
 
@@ -501,6 +541,10 @@ def _quiet_ray_env() -> None:
     os.environ.setdefault("RAY_DEDUP_LOGS", "0")
 
 
+STUDY_LOCK = ".study.lock"
+MAX_CPUS_PER_TRIAL, MAX_GPUS_PER_TRIAL = 1024, 16  # bounds that refuse typos (1e12, inf) before Ray starts
+
+
 @contextlib.contextmanager
 def ray_session(address: str | None, workers: int, cpus_per_trial: float, gpus_per_trial: float):
     """Ray for the study: connected (``address``), reused (already initialised in this process) or
@@ -603,14 +647,27 @@ def run_study(
     study_dir = Path(study_dir)
     check_study_dir(study_dir, create=False)
     grid = settle_grid(study_dir, grid.checked() if grid is not None else None)
-    if not cpus_per_trial > 0 or not gpus_per_trial >= 0:
-        raise StructPriorError("--cpus-per-trial must be > 0 and --gpus-per-trial ≥ 0")
+    if not 0 < cpus_per_trial <= MAX_CPUS_PER_TRIAL or not 0 <= gpus_per_trial <= MAX_GPUS_PER_TRIAL:
+        raise StructPriorError(f"--cpus-per-trial must be in (0, {MAX_CPUS_PER_TRIAL}] and --gpus-per-trial in "
+                               f"[0, {MAX_GPUS_PER_TRIAL}], got {cpus_per_trial:g} and {gpus_per_trial:g}")  # fmt: skip
     if gpus_per_trial and not grid.device.startswith("cuda"):
         raise StructPriorError("--gpus-per-trial gives trials a GPU share; train them there with --device cuda")
     if workers is not None and workers < 1:
         raise StructPriorError(f"--workers must be ≥ 1, got {workers}")
     trials = plan(study_dir, grid)
+    for t in trials:
+        trial_dir(study_dir, t.name)  # no trial folder that leads out of the study
     check_study_dir(study_dir)
+    from tools.checkpoint import run_lock
+
+    with run_lock(study_dir, STUDY_LOCK, "study"):  # one study per folder: a second would undo .stop
+        return _session(study_dir, grid, trials, workers, address, cpus_per_trial, gpus_per_trial, aggregate, reps,
+                        progress)  # fmt: skip
+
+
+def _session(study_dir, grid, trials, workers, address, cpus_per_trial, gpus_per_trial, aggregate, reps,
+             progress) -> StudyResult:  # fmt: skip
+    """One session of the study, under its lock: the study file, the trials on Ray, the aggregate."""
     write_study_file(study_dir, grid, trials)
     with contextlib.suppress(OSError):
         (study_dir / STOP_FILE).unlink()
@@ -643,7 +700,7 @@ def _write_timing(study_dir: Path, timing: dict) -> None:
     path = study_dir / "timing.json"
     try:
         old = json.loads(path.read_text()) if path.is_file() else {}
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         old = {}
     sessions = old.get("sessions", []) if isinstance(old, dict) else []
     atomic_write_text(path, json.dumps({"sessions": [*sessions, timing]}, indent=1))
@@ -821,8 +878,7 @@ def _main(argv: list[str] | None = None) -> int:
     if argv is None and sys.argv[1:2] == ["--child"]:
         return _child_main(sys.argv[2:])
     args = parser().parse_args(argv)
-    if args.reps < 100:
-        raise StructPriorError(f"--reps must be at least 100, got {args.reps}")
+    check_reps(args.reps)
     grid = grid_from_args(args)
     if args.aggregate_only:
         check_study_dir(args.study_dir, create=False)

@@ -65,7 +65,7 @@ from structprior.prior import StructuralPrior
 from structprior.torch_kinematics import TorchArm
 from structprior.universal import RobotTable
 from tools.checkpoint import CHECKPOINT_NAME, check_like, first_line, save_checkpoint
-from tools.common import spec_chain_and_prior
+from tools.common import read_jsonl, spec_chain_and_prior
 from tools.config import RunConfig
 
 TRAIN_SEED_OFFSET = 2**32  # training resets never use the held-out seeds (10⁶ + i)
@@ -104,26 +104,6 @@ def append_jsonl(path: Path, row: dict) -> None:
         raise StructPriorError(
             f"cannot append to {path}: {exc.strerror or exc}; fix that, then: train --resume {path.parent}"
         ) from None
-
-
-def read_jsonl(path: Path) -> tuple[list[dict], int]:
-    """The rows of a log (JSON objects with an integer ``step``) and how many lines were not rows:
-    a kill mid-append leaves a torn last line, and a log is not worth refusing a resume over."""
-    if not path.exists():
-        return [], 0
-    if not path.is_file():  # a pipe would block the read forever
-        raise StructPriorError(f"{path} is not a regular file; move it away, then run train again")
-    rows, bad = [], 0
-    for line in path.read_bytes().decode("utf-8", "replace").splitlines():
-        try:
-            row = json.loads(line)
-        except ValueError:
-            row = None
-        if isinstance(row, dict) and type(row.get("step")) is int:
-            rows.append(row)
-        else:
-            bad += line.strip() != ""
-    return rows, bad
 
 
 def truncate_jsonl(path: Path, step: int) -> int:
@@ -577,7 +557,7 @@ def read_reference(run_dir: Path) -> dict | None:
     path = run_dir / "reference.json"
     try:  # is_file first: reading a pipe would block forever
         ref = json.loads(path.read_text()) if path.is_file() else None
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return None
     return ref if isinstance(ref, dict) and isinstance(ref.get("success"), dict) else None
 
