@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -27,6 +28,7 @@ import numpy as np
 from structprior.errors import StructPriorError
 
 REACH = (0.6, 1.3)  # m, the total of the link offsets
+MAX_SEED = 2**40  # arm seeds are seed · 100003 + draw
 TURNS = ((0, 0, 0), (math.pi / 2, 0, 0), (-math.pi / 2, 0, 0), (0, math.pi / 2, 0), (0, -math.pi / 2, 0))
 TURN_P = (0.3, 0.2, 0.2, 0.15, 0.15)
 SIDE_OFFSET_P = 0.25  # chance of a sideways offset (m, up to ±0.15 before scaling)
@@ -89,23 +91,43 @@ def random_arm_urdf(
 
 def write_random_arms(
     out_dir: str | Path, count: int, seed: int = 0, six_share: float | None = None,
-    planar_share: float | None = None, reach: tuple[float, float] = REACH,
+    planar_share: float | None = None, reach: tuple[float, float] = REACH, overwrite: bool = False,
 ) -> list[Path]:
     """``count`` random arms whose automatic spec derives, as OUT_DIR/rand_SEED_I.urdf (draws
-    further seeds for those that cannot become a task)."""
+    further seeds for those that cannot become a task). Files are written atomically and never
+    through a link; an arm file already there is refused unless ``overwrite`` (runs pin the arms
+    they trained on by sha256, so a replaced arm is refused by their resume and evaluate)."""
     from robots.auto import derive_spec  # lazy: pinocchio
+    from structprior.files import atomic_write_text
 
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        raise StructPriorError(f"--seed must be an integer between 0 and {MAX_SEED}, got {seed!r}")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    names = [out / f"rand_{seed}_{i}.urdf" for i in range(count)]
+    for path in names:  # before anything is written
+        if os.path.lexists(path) and (path.is_symlink() or not path.is_file()):
+            raise StructPriorError(f"{path} exists and is not a regular file (a link, folder or pipe); remove it")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StructPriorError(f"cannot create {out}: {exc.strerror}; pick another folder") from None
     paths: list[Path] = []
     draw = 0
     while len(paths) < count:
         if draw > 10 * count + 10:
-            raise StructPriorError(f"only {len(paths)} of {count} random arms became tasks; try another --seed")
+            hint = "a wider --reach (HI ≥ 0.3 m)" if reach[1] < 0.3 else "another --seed"
+            raise StructPriorError(f"only {len(paths)} of {count} random arms became tasks; try {hint}")
         arm_seed = seed * 100_003 + draw
         draw += 1
-        path = out / f"rand_{seed}_{len(paths)}.urdf"
-        path.write_text(random_arm_urdf(arm_seed, name=path.stem, six_share=six_share, planar_share=planar_share, reach=reach))
+        path = names[len(paths)]
+        text = random_arm_urdf(arm_seed, name=path.stem, six_share=six_share, planar_share=planar_share, reach=reach)
+        if os.path.lexists(path) and path.read_text(errors="replace") == text:
+            paths.append(path)  # the same command again: the same arm, kept as it is
+            continue
+        if os.path.lexists(path) and not overwrite:
+            raise StructPriorError(f"{path} holds another arm, which runs may have trained on; "
+                                   "pick another folder or --seed, or pass --overwrite")  # fmt: skip
+        atomic_write_text(path, text)
         try:
             derive_spec(path, ee="tool0")
         except StructPriorError:
@@ -123,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--six-share", type=float, default=None, help="chance of a 6-joint arm (default: even draw)")
     p.add_argument("--planar-share", type=float, default=None,
                    help="chance of a link across a parallel joint axis (UR-style; default: none)")
+    p.add_argument("--overwrite", action="store_true", help="replace arm files already in OUT")
     p.add_argument("--reach", type=float, nargs=2, default=REACH, metavar=("LO", "HI"),
                    help=f"range of the arms' total link length, m (default {REACH[0]} {REACH[1]})")
     args = p.parse_args(argv)
@@ -137,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"--count must be between 1 and 1000, got {args.count}", file=sys.stderr)
         return 2
     try:
-        paths = write_random_arms(args.out, args.count, args.seed, args.six_share, args.planar_share, tuple(args.reach))
+        paths = write_random_arms(args.out, args.count, args.seed, args.six_share, args.planar_share,
+                                  tuple(args.reach), overwrite=args.overwrite)
     except (StructPriorError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -230,16 +230,36 @@ def check_model(root: etree._Element, source: str = "URDF") -> None:
     joints = [_check_joint(j, source, links) for j in root.findall("joint")]
     _unique([j[0] for j in joints], "joint", source)
     parent_of: dict[str, str] = {}
-    for name, _, child in joints:
+    for name, parent, child in joints:
+        if parent == child:
+            raise StructPriorError(f"joint '{name}' has link '{child}' as both parent and child; "
+                                   "a URDF is a tree: a joint connects two different links")  # fmt: skip
         if child in parent_of:
             raise StructPriorError(
                 f"link '{child}' has two parents (joints '{parent_of[child]}' and '{name}'); "
                 "a URDF is a tree: each link is the child of one joint"
             )
         parent_of[child] = name
+    _check_acyclic({child: parent for _, parent, child in joints}, source)
     for origin in root.iterfind("link//origin"):
         _floats(origin, "xyz", "0 0 0", "a link <origin>")
         _floats(origin, "rpy", "0 0 0", "a link <origin>")
+
+
+def _check_acyclic(parent_link: dict[str, str], source: str) -> None:
+    """No loop of joints (A → B → A): with one parent per link, every walk up must reach a root. O(N):
+    each link is walked once."""
+    settled: set[str] = set()
+    for start in parent_link:
+        path, on_path, link = [], set(), start
+        while link in parent_link and link not in settled:
+            if link in on_path:
+                raise StructPriorError(f"{source}: links {' → '.join(path[path.index(link):] + [link])} form a cycle; "
+                                       "a URDF is a tree")  # fmt: skip
+            path.append(link)
+            on_path.add(link)
+            link = parent_link[link]
+        settled.update(path)
 
 
 def load_urdf(path: str | Path) -> tuple[yourdfpy.URDF, str]:

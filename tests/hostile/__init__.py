@@ -31,8 +31,9 @@ CLASSES = {
     7: "messages",
     8: "environments",
     9: "study",  # issue 30: grids, study files, Ray settings, the study lock
+    10: "generator",  # issue 30: robots.procedural's output folder
 }
-MODULES = ("urdf_cases", "run_cases", "env_cases", "study_cases")
+MODULES = ("urdf_cases", "run_cases", "env_cases", "study_cases", "generator_cases")
 SECRET = "STRUCTPRIOR-TEST-SECRET-7f3a9c"  # written into files an attack tries to leak
 
 
@@ -81,7 +82,7 @@ def all_cases() -> list[Case]:
 def cli(entry: str, argv: list[str]) -> Result:
     """Run a CLI entry (``"structprior"``, ``"train"``, ``"evaluate"``, ``"study"``) in-process; exceptions propagate."""
     module = {"structprior": "tools.structprior_cli", "train": "tools.train", "evaluate": "tools.evaluate",
-              "study": "tools.study"}[entry]  # fmt: skip
+              "study": "tools.study", "procedural": "robots.procedural"}[entry]  # fmt: skip
     main = importlib.import_module(module).main
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):

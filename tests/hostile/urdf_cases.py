@@ -829,3 +829,16 @@ def msg_control_chars_in_names(tmp: Path) -> Result:
 @case(7, check=_escaped_names)
 def msg_control_chars_in_error(tmp: Path) -> Result:
     return _build(_robot(tmp), "--ee", "x\n\u009b2J\u202e")
+
+
+@case(7, check=_says("j9", "parent and child"))
+def joint_whose_parent_is_its_child(tmp: Path) -> Result:
+    """Off the chain, a joint from a link to itself: not a tree (issue 30), refused like two parents."""
+    return _build(_robot(tmp, urdf_text([*ARM, ("j9", "revolute", "l1", "l1", "0 0 0.1")])))
+
+
+@case(7, check=_says("cycle"))
+def joints_forming_a_cycle(tmp: Path) -> Result:
+    """Two links each the other's parent, apart from the chain: each has one parent, yet no root."""
+    extra = [("ja", "revolute", "xa", "xb", "0 0 0.1"), ("jb", "revolute", "xb", "xa", "0 0 0.1")]
+    return _build(_robot(tmp, urdf_text([*ARM, *extra])))
