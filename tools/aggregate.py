@@ -665,6 +665,8 @@ def aggregate_study(study_dir: str | Path, reps: int = 2000, results: str | Path
     Returns the aggregate with ``table`` (Markdown) and ``out`` (the folder) added."""
     study_dir = Path(study_dir)
     check_reps(reps)
+    if results is not None:
+        check_results_dir(study_dir, Path(results))
     study = load_study(study_dir)
     if not study["trials"]:
         raise StructPriorError(f"{study_dir}: no trial has finished yet; nothing to aggregate")
@@ -680,6 +682,17 @@ def aggregate_study(study_dir: str | Path, reps: int = 2000, results: str | Path
     if results is not None:
         copy_results(study_dir, Path(results))
     return agg | {"table": table, "out": str(out)}
+
+
+def check_results_dir(study_dir: Path, results: Path) -> None:
+    """``--results`` is a folder of its own: not the study, nor inside or above it (the copy would
+    write over the files it reads), and not a file. Checked before anything is written."""
+    res, study = results.resolve(), study_dir.resolve()
+    if res == study or study in res.parents or res in study.parents:
+        raise StructPriorError(f"--results {results} is the study folder, inside it or above it; "
+                               "give a folder of its own (e.g. results/NAME)")  # fmt: skip
+    if results.exists() and not results.is_dir():
+        raise StructPriorError(f"--results {results} is a file; give a folder")
 
 
 def copy_results(study_dir: Path, results: Path) -> None:

@@ -202,3 +202,26 @@ def read_jsonl(path: Path, numeric: bool = False) -> tuple[list[dict], int]:
 
 def _number(v) -> bool:
     return v is None or (isinstance(v, int | float) and not isinstance(v, bool))
+
+
+def resolve_robots(arg: str, flag: str = "--robot", **overrides) -> list[robots.RobotSpec]:
+    """The arms of a comma-separated ``--robot`` list (registered names, example-robot-data names or
+    URDF paths, each with ``overrides``): the one resolver of train, evaluate and study. Refuses
+    empty or repeated entries and two entries that are one arm (the same URDF file, base and
+    end-effector under two names would train as two arms)."""
+    names = [r.strip() for r in str(arg).split(",")]
+    if "" in names or len(set(names)) < len(names):
+        raise StructPriorError(f"{flag} '{printable(str(arg), 200)}' lists an empty or repeated robot; "
+                               "give distinct names, comma-separated")  # fmt: skip
+    specs = [robots.resolve(name, **overrides) for name in names]
+    seen: dict[tuple, str] = {}
+    for name, s in zip(names, specs):
+        key = (os.path.realpath(s.urdf), s.base, s.ee)
+        if key in seen:
+            raise StructPriorError(f"{flag}: '{printable(seen[key], 80)}' and '{printable(name, 80)}' are the same arm "
+                                   f"({printable(str(s.urdf), 120)}); give each arm once")  # fmt: skip
+        seen[key] = name
+    if len({s.name for s in specs}) < len(specs):
+        raise StructPriorError(f"{flag} '{printable(str(arg), 200)}' names two robots of the same name; "
+                               "give distinct arms")  # fmt: skip
+    return specs

@@ -44,6 +44,9 @@ SIMS = ("pybullet", "kinematic")
 ALGOS = ("td3", "shac")
 PRESET_NAMES = ("track", "quick", "paper")
 DEFAULT_PRESET = "track"  # what `train` trains when no --preset is given
+# a SHAC window's graph holds every step of every env; 32,768 transitions is 17× the largest window
+# any recipe here uses (h 32 × E 60) and bounds the graph before the run starts (issue 30)
+MAX_SHAC_WINDOW = 32_768
 DEVICE = re.compile(r"cpu|cuda(:\d+)?")
 RUN_RANGES = {
     "seed": Range(0, 2**63 - 1),  # numpy's SeedSequence takes no negative seeds
@@ -98,6 +101,11 @@ class RunConfig:
                 raise StructPriorError(f"{name} must be a {cls.__name__}, got {type(getattr(self, name)).__name__}")
         if self.algo == "shac" and self.sim != "kinematic":
             raise StructPriorError("algo shac learns through the twin's gradients: use sim kinematic (--sim kinematic)")
+        if self.algo == "shac" and self.shac.horizon * self.num_envs > MAX_SHAC_WINDOW:
+            raise StructPriorError(
+                f"a SHAC window of shac.horizon × num_envs = {self.shac.horizon} × {self.num_envs} transitions keeps "
+                f"all of them in one autograd graph; at most {MAX_SHAC_WINDOW:,} (lower shac.horizon or --num-envs)"
+            )
         if self.init_from is not None and not (
             isinstance(self.init_from, dict)
             and set(self.init_from) in ({"run", "step", "sha256"}, {"run", "step", "sha256", "critic"})

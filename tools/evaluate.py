@@ -23,9 +23,9 @@ from structprior.files import atomic_write_text
 from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
 from structprior.torch_kinematics import TorchArm
-from structprior.universal import RobotTable
+from structprior.universal import MAX_JOINTS, RobotTable
 from tools.checkpoint import first_line, load_checkpoint, resolve_checkpoint
-from tools.common import run_cli, set_threads, spec_chain_and_prior
+from tools.common import resolve_robots, run_cli, set_threads, spec_chain_and_prior
 from tools.config import RunConfig
 
 
@@ -121,16 +121,21 @@ def evaluate_agnostic(args, policy: ActorPolicy, cfg: RunConfig, ck: dict, path)
     if args.stability:
         raise StructPriorError("--stability is not offered for the robot-agnostic actor yet; drop it")
     trained = [s["name"] for s in (cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec])]
-    names = [r.strip() for r in args.robot.split(",")] if args.robot else None
-    specs = [robots.resolve(n) for n in names] if names else [robots.RobotSpec.from_dict(d) for d in (
+    specs = resolve_robots(args.robot) if args.robot else [robots.RobotSpec.from_dict(d) for d in (
         cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec])]  # fmt: skip
     out = {"step": ck["step"], "actor": cfg.actor, "trained_on": trained, "episodes": args.episodes, "robots": {}}
+    priors = {}
+    for spec in specs:  # every arm checked before any is evaluated
+        priors[spec.name] = prior = spec_chain_and_prior(spec, cfg.prior)[1]
+        if prior.n > MAX_JOINTS:
+            raise StructPriorError(f"--robot {spec.name} has {prior.n} joints; the robot-agnostic actor reads at most "
+                                   f"{MAX_JOINTS}: leave it out")  # fmt: skip
     for spec in specs:
-        prior = spec_chain_and_prior(spec, cfg.prior)[1]
+        prior = priors[spec.name]
         env = TrackingEnv(spec, cfg.task)
         try:
             arm = TorchArm(spec.urdf, spec.base, spec.ee)
-            table = RobotTable(prior, env.layout, env.a_max, arm)  # one line if the arm has too many joints
+            table = RobotTable(prior, env.layout, env.a_max, arm)
             with torch.no_grad():
                 results = {
                     cfg.actor: evaluate_policy(env, UniversalPolicy(policy.actor, table), args.episodes)[0],

@@ -274,6 +274,7 @@ def _robot_arg(name: str) -> tuple[str, str]:
 
 def plan(study_dir: Path, grid: StudyGrid) -> list[Trial]:
     """Every trial of the grid, each config checked as ``train`` checks it (one line on bad input)."""
+    from tools.config import split_overrides
     from tools.train import new_config, parser
 
     has_algo = any("--algo" in a.option_strings for a in parser()._actions)
@@ -297,6 +298,8 @@ def plan(study_dir: Path, grid: StudyGrid) -> list[Trial]:
             if getattr(grid, flag) is not None:
                 argv += [f"--{flag.replace('_', '-')}", str(getattr(grid, flag))]
         for k, v in grid.set.items():
+            if algo == "shac" and set(split_overrides({k: v})[1]["td3"]) - {"total_steps"}:
+                continue  # TD3's settings, as its flags above, are not SHAC's
             argv += ["--set", f"{k}={json.dumps(v)}"]
         if has_algo:
             argv += ["--algo", algo]
@@ -560,7 +563,9 @@ def ray_session(address: str | None, workers: int, cpus_per_trial: float, gpus_p
             if address:
                 ray.init(address=address, **kw)
             else:
-                ray.init(num_cpus=max(1, math.ceil(workers * cpus_per_trial)),
+                # "local": a Ray of our own even where a cluster already runs on this machine, which a
+                # plain init would join (and then refuse num_cpus)
+                ray.init(address="local", num_cpus=max(1, math.ceil(workers * cpus_per_trial)),
                          num_gpus=None if gpus_per_trial else 0, object_store_memory=80 * 2**20, **kw)  # fmt: skip
         except Exception as exc:  # ConnectionError, RuntimeError, ValueError …: one line
             where = f"at {address}" if address else "locally"

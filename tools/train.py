@@ -24,6 +24,7 @@ left are dropped and temp files of interrupted writes removed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import ctypes
 import json
 import os
@@ -167,7 +168,13 @@ def new_config(args) -> RunConfig:
         "batch_size": "batch_size",
     }
     over |= {key: getattr(args, flag) for flag, key in flags.items() if getattr(args, flag) is not None}
-    over |= parse_sets(args.set)
+    sets = parse_sets(args.set)
+    if algo == "shac":  # TD3's settings would be accepted and ignored (its flags are refused above)
+        ignored = sorted(set(split_overrides(sets)[1]["td3"]) - {"total_steps"})
+        if ignored:
+            raise StructPriorError(f"--set {ignored[0]} is a TD3 setting (td3.{ignored[0]}), which SHAC does not "
+                                   f"read; SHAC's are shac.* (--set shac.{ignored[0]}=... where it has one)")  # fmt: skip
+    over |= sets
     robot_over = split_overrides(over)[2]
     cfg = preset(name, args.task, **{k: v for k, v in over.items() if not k.startswith("robot.")})
     check_device(cfg.device)
@@ -187,6 +194,9 @@ def init_source(args) -> tuple[RunConfig, dict]:
     """(config, checkpoint) of the run ``--init-from`` names, both checked; its actor and robot
     become this run's unless --actor/--robot are given."""
     src = Path(args.init_from)
+    if src.name == CHECKPOINT_NAME and src.is_file() and not src.is_symlink():  # RUN/checkpoint.pt: the run
+        src = src.parent
+        args.init_from = str(src)
     if not os.path.lexists(src / "config.json") or not os.path.lexists(src / CHECKPOINT_NAME):
         raise StructPriorError(f"--init-from {src} is not a trained run (it needs config.json and {CHECKPOINT_NAME})")
     if not (src / "config.json").is_file():  # a pipe would block the read forever
@@ -359,6 +369,7 @@ def open_run(args) -> tuple[RunConfig | None, Path]:
             raise StructPriorError("--out is empty; give a directory path")
         cfg = new_config(args)
         run_dir = Path(args.out) if args.out else default_out(cfg)
+        args.created_out = not os.path.lexists(run_dir)
         make_out_dir(run_dir)
         return cfg, run_dir
     check_resume_flags(args)
@@ -432,6 +443,18 @@ def _main(argv: list[str] | None = None) -> int:
     set_threads(args.threads)
     keep_freed_memory()
     cfg, run_dir = open_run(args)
+    try:
+        return _run(args, cfg, run_dir)
+    except BaseException:
+        if getattr(args, "created_out", False):  # refused before it wrote anything: leave no folder behind
+            with contextlib.suppress(OSError):
+                if set(os.listdir(run_dir)) <= {LOCK_NAME}:
+                    (run_dir / LOCK_NAME).unlink(missing_ok=True)
+                    run_dir.rmdir()
+        raise
+
+
+def _run(args, cfg: RunConfig | None, run_dir: Path) -> int:
     with run_lock(run_dir):  # one writer per run directory; the kernel releases it if we die
         init = None
         if args.resume:

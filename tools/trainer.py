@@ -64,8 +64,8 @@ from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
 from structprior.torch_kinematics import TorchArm
 from structprior.universal import RobotTable
-from tools.checkpoint import CHECKPOINT_NAME, check_like, first_line, save_checkpoint
-from tools.common import read_jsonl, spec_chain_and_prior
+from tools.checkpoint import CHECKPOINT_NAME, check_like, first_line, non_finite, save_checkpoint
+from tools.common import read_jsonl, resolve_robots, spec_chain_and_prior
 from tools.config import RunConfig
 
 TRAIN_SEED_OFFSET = 2**32  # training resets never use the held-out seeds (10⁶ + i)
@@ -230,6 +230,7 @@ class Trainer:
 
     # --- evaluation ---------------------------------------------------------------------------------
     def evaluate(self) -> dict:
+        self.check_finite(self.agent.actor.state_dict())
         t0 = time.perf_counter()
         policy = ActorPolicy(self.agent.actor, self.device)
         episodes = self.evaluate_fn(policy)
@@ -300,9 +301,24 @@ class Trainer:
             "eval_s": self.eval_s,
         }
 
+    def check_finite(self, what: dict) -> None:
+        """Stop a run that diverged (NaN or ±inf in ``what``, the networks' or optimisers' state) with
+        one line, before it is evaluated or saved: the last good checkpoint stays as it was."""
+        bad = non_finite(what)
+        if bad is None:
+            return
+        fix = "lower the learning rate (or shac.reward_scale)"
+        if self.saved_step is not None:
+            kept = f"the checkpoint of step {self.saved_step} is intact; {fix} in a new run"
+        else:
+            kept = f"no checkpoint was saved; start again, {fix}"
+        raise StructPriorError(f"the run diverged by step {self.step}: agent.{bad} holds NaN or inf; {kept}")
+
     def save(self) -> None:
+        payload = self.payload()
+        self.check_finite(payload["agent"])
         try:
-            save_checkpoint(self.run_dir / CHECKPOINT_NAME, self.payload())
+            save_checkpoint(self.run_dir / CHECKPOINT_NAME, payload)
         except StructPriorError as exc:  # disk full, read-only: the old checkpoint is intact
             why = str(exc).split("; pick another path")[0]  # atomic_write's advice does not fit here
             kept = (
@@ -529,13 +545,7 @@ def resolve_specs(cfg: RunConfig, robot_overrides: dict | None = None) -> list[r
     if cfg.robot_spec is not None:
         recorded = cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec]
         return [robots.RobotSpec.from_dict(d) for d in recorded]
-    names = [r.strip() for r in cfg.robot.split(",")]
-    if "" in names or len(set(names)) < len(names):
-        raise StructPriorError(f"--robot '{cfg.robot}' lists an empty or repeated robot; give distinct names, comma-separated")
-    specs = [robots.resolve(name, **(robot_overrides or {})) for name in names]
-    if len({s.name for s in specs}) < len(specs):
-        raise StructPriorError(f"--robot '{cfg.robot}' names two robots of the same name; give distinct arms")
-    return specs
+    return resolve_robots(cfg.robot, **(robot_overrides or {}))
 
 
 def resolve_config(cfg: RunConfig, robot_overrides: dict | None = None) -> RunConfig:

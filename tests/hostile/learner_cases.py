@@ -1,0 +1,79 @@
+"""Hostile settings for the newer learners and run inputs (issue 30): a SHAC window too large for
+memory, a diverging run, TD3 settings under SHAC, --init-from given a checkpoint file, one arm
+under two names. Each ends in one line before any harm, or as a user would expect."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+import robots
+from hostile import Result, api, case, cli
+from hostile.run_cases import run_copy
+
+SHAC = ["--preset", "quick", "--algo", "shac", "--actor", "mlp", "--device", "cpu", "--threads", "1",
+        "--num-envs", "4", "--eval-episodes", "1", "--set", "mlp_hidden=32"]  # fmt: skip
+
+
+def _no_run_folder(tmp: Path, result: Result) -> str | None:
+    return "a refused run left its folder" if (tmp / "run").exists() else None
+
+
+@case(11, check=_no_run_folder)
+def shac_window_past_memory(tmp: Path) -> Result:
+    """h = 100000 is inside shac.horizon's range; × 16 envs its one graph would exhaust memory."""
+    return cli("train", [*SHAC, "--num-envs", "16", "--set", "shac.horizon=100000", "--out", tmp / "run"])
+
+
+def _no_nan_checkpoint(tmp: Path, result: Result) -> str | None:
+    ck = tmp / "run" / "checkpoint.pt"
+    if not ck.exists():
+        return None
+    sd = torch.load(ck, weights_only=True)["agent"]
+    from tools.checkpoint import non_finite
+
+    return None if non_finite(sd) is None else "a checkpoint holding NaN/inf was written"
+
+
+@case(11, check=_no_nan_checkpoint)
+def shac_reward_scale_1e308(tmp: Path) -> Result:
+    """The run diverges at once: it stops with one line and writes no checkpoint of NaNs."""
+    return cli("train", [*SHAC, "--set", "shac.reward_scale=1e308", "--steps", "256", "--eval-every", "128",
+                         "--checkpoint-every", "128", "--out", tmp / "run"])  # fmt: skip
+
+
+@case(11, check=_no_run_folder)
+def td3_setting_under_shac(tmp: Path) -> Result:
+    return cli("train", [*SHAC, "--set", "td3.tau=0.1", "--out", tmp / "run"])
+
+
+@case(11, check=_no_run_folder)
+def bare_learning_rate_under_shac(tmp: Path) -> Result:
+    """`--set actor_lr=…` is TD3's actor_lr: SHAC would ignore it; its own is shac.actor_lr."""
+    return cli("train", [*SHAC, "--set", "actor_lr=1e-3", "--out", tmp / "run"])
+
+
+@case(11, check=_no_run_folder)
+def one_arm_under_two_names(tmp: Path) -> Result:
+    urdf = robots.get("ur5").urdf
+    return cli("train", [*SHAC, "--actor", "ugt", "--task", "tracking", "--robot", f"ur5,{urdf}",
+                         "--out", tmp / "run"])  # fmt: skip
+
+
+@case(11, expect="handled")
+def init_from_a_checkpoint_file(tmp: Path) -> Result:
+    """RUN/checkpoint.pt names the run as well as RUN does."""
+    src = run_copy(tmp, "src")
+    return cli("train", ["--preset", "quick", "--init-from", src / "checkpoint.pt", "--sim", "kinematic",
+                         "--num-envs", "2", "--threads", "1", "--steps", "200", "--warmup", "100", "--batch-size",
+                         "16", "--eval-episodes", "1", "--set", "mlp_hidden=32", "--set", "critic_hidden=32",
+                         "--out", tmp / "run"])  # fmt: skip
+
+
+@case(11)
+def results_folder_is_the_study(tmp: Path) -> Result:
+    from tools.aggregate import check_results_dir
+
+    (tmp / "st").mkdir()
+    return api(lambda: check_results_dir(tmp / "st", tmp / "st" / "aggregate" / ".."))
