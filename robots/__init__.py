@@ -8,11 +8,12 @@ Panda and UR5 come from the installed ``example-robot-data`` package, whose mesh
 
 from __future__ import annotations
 
+import hashlib
 import importlib.metadata
 import math
 import numbers
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from functools import cache
 from pathlib import Path
 
@@ -35,6 +36,26 @@ class RobotSpec:
     target_high: tuple[float, float, float]
     workspace_scale: float | None = None  # node-feature ρ scale; None → chain reach
     package_dirs: tuple[Path, ...] = ()  # roots that package:// URIs resolve against
+    urdf_sha256: str | None = None  # the URDF file's sha256, pinned when a run records the spec
+
+    def pinned(self) -> RobotSpec:
+        """This spec with its URDF file's sha256 (what a run's config.json records)."""
+        return replace(self, urdf_sha256=file_sha256(self.urdf))
+
+    def check_pin(self) -> None:
+        """Refuse (one line) a URDF that changed since the spec was pinned: a run would train on, or
+        be scored on, another arm than the one it recorded."""
+        if self.urdf_sha256 is None:
+            return
+        try:
+            now = file_sha256(self.urdf)
+        except OSError as exc:
+            raise StructPriorError(f"robot {self.name}: cannot read its URDF {self.urdf} ({exc.strerror}); "
+                                   "restore the file the run trained on") from None  # fmt: skip
+        if now != self.urdf_sha256:
+            raise StructPriorError(f"robot {self.name}: its URDF {self.urdf} changed since the run recorded it "
+                                   f"(sha256 {self.urdf_sha256[:12]}… now {now[:12]}…); "
+                                   "restore it, or start a new run")  # fmt: skip
 
     def to_dict(self) -> dict:
         """JSON-able copy (Paths → str, tuples → lists), so a run's config.json records the exact spec."""
@@ -59,10 +80,22 @@ class RobotSpec:
             raise StructPriorError(f"robot spec lacks field(s) {', '.join(missing)}; re-save it with to_dict()")
         kw = {k: coerce_field(k, v) for k, v in d.items()}
         check_box_order(kw["target_low"], kw["target_high"])
-        return cls(**kw)
+        spec = cls(**kw)
+        spec.check_pin()  # a pinned spec (a run's) is only good with the URDF it was pinned to
+        return spec
 
 
-_OPTIONAL = ("workspace_scale", "package_dirs")
+_OPTIONAL = ("workspace_scale", "package_dirs", "urdf_sha256")
+def file_sha256(path: Path) -> str:
+    """sha256 of a regular file's bytes (a pipe or a device is refused: reading it could block)."""
+    p = Path(path)
+    if not p.is_file():
+        raise StructPriorError(f"{p} is not a regular file")
+    h = hashlib.sha256()
+    with p.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def _jsonable(value):
@@ -122,6 +155,10 @@ def coerce_field(field: str, value):
         return None if value is None else _positive(field, value)
     if field == "package_dirs":
         return _paths(field, value)
+    if field == "urdf_sha256":
+        if value is None or (isinstance(value, str) and len(value) == 64 and set(value) <= set("0123456789abcdef")):
+            return value
+        raise StructPriorError(f"urdf_sha256 must be 64 hex digits or null, got {type(value).__name__}")
     raise StructPriorError(f"unknown robot spec field '{field}'; known: {', '.join(f.name for f in fields(RobotSpec))}")
 
 

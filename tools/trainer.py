@@ -550,7 +550,7 @@ def resolve_specs(cfg: RunConfig, robot_overrides: dict | None = None) -> list[r
 
 def resolve_config(cfg: RunConfig, robot_overrides: dict | None = None) -> RunConfig:
     """``cfg`` with its robot spec(s) and prior preset fixed (what config.json records)."""
-    specs = resolve_specs(cfg, robot_overrides)
+    specs = [s.pinned() for s in resolve_specs(cfg, robot_overrides)]  # each URDF by sha256 (issue 30)
     recorded = [s.to_dict() for s in specs] if "," in cfg.robot else specs[0].to_dict()
     preset = resolve_prior_preset(cfg, specs[0]) if len(specs) == 1 else ("urdf" if cfg.prior == "auto" else cfg.prior)
     return replace(cfg, robot_spec=recorded, prior=preset)

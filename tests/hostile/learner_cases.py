@@ -77,3 +77,37 @@ def results_folder_is_the_study(tmp: Path) -> Result:
 
     (tmp / "st").mkdir()
     return api(lambda: check_results_dir(tmp / "st", tmp / "st" / "aggregate" / ".."))
+
+
+def _pinned_run(tmp: Path) -> Path:
+    """A tiny finished run on a URDF copied into tmp (the file the run pins by sha256)."""
+    import shutil
+
+    src = robots.get("iiwa").urdf
+    shutil.copytree(src.parent / "meshes", tmp / "arm" / "meshes")
+    urdf = tmp / "arm" / "arm.urdf"
+    shutil.copy(src, urdf)
+    r = cli("train", ["--preset", "quick", "--robot", urdf, "--actor", "mlp", "--sim", "kinematic", "--num-envs", "2",
+                      "--threads", "1", "--steps", "200", "--warmup", "100", "--batch-size", "16", "--eval-episodes",
+                      "1", "--set", "mlp_hidden=32", "--set", "critic_hidden=32", "--out", tmp / "run"])  # fmt: skip
+    if r.code != 0:
+        raise RuntimeError(r.err[-2000:])
+    urdf.write_text(urdf.read_text().replace("</robot>", "<!-- edited --></robot>"))
+    return tmp / "run"
+
+
+def _says_urdf_changed(tmp: Path, result: Result) -> str | None:
+    return None if "changed since the run recorded it" in result.err else f"not named: {result.err.strip()!r}"
+
+
+@case(11, check=_says_urdf_changed)
+def resume_after_its_urdf_changed(tmp: Path) -> Result:
+    """A run pins its URDF: resuming on an edited file would train another arm under the same name."""
+    run = _pinned_run(tmp)
+    return cli("train", ["--resume", run, "--steps", "400", "--threads", "1"])
+
+
+@case(11, check=_says_urdf_changed)
+def evaluate_after_its_urdf_changed(tmp: Path) -> Result:
+    run = _pinned_run(tmp)
+    return cli("evaluate", [run, "--episodes", "1"])
