@@ -209,7 +209,9 @@ def resolve_robots(arg: str, flag: str = "--robot", **overrides) -> list[robots.
     URDF paths, each with ``overrides``): the one resolver of train, evaluate and study. Refuses
     empty or repeated entries and two entries that are one arm (the same URDF file, base and
     end-effector under two names would train as two arms)."""
-    names = [r.strip() for r in str(arg).split(",")]
+    from tools.config import robot_names  # lazy: tools.config imports the agents
+
+    names = robot_names(str(arg))
     if "" in names or len(set(names)) < len(names):
         raise StructPriorError(f"{flag} '{printable(str(arg), 200)}' lists an empty or repeated robot; "
                                "give distinct names, comma-separated")  # fmt: skip

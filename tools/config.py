@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
 
 from agents.actors import ACTORS, AGNOSTIC_ACTORS
 from agents.config import COUNT, NetConfig, Range, TD3Config, build_dataclass, check_fields
@@ -62,6 +63,14 @@ CHOICES = {
     "sim": SIMS,
     "prior": ("auto", *PRIOR_PRESETS),
 }
+
+
+def robot_names(robot: str) -> list[str]:
+    """The entries of a ``--robot`` value: comma-separated names or URDF paths; a value that is an
+    existing file is one URDF, commas in its name and all."""
+    if Path(robot).is_file():
+        return [robot]
+    return [r.strip() for r in robot.split(",")]
 
 
 @dataclass(frozen=True)
@@ -112,7 +121,7 @@ class RunConfig:
             and self.init_from.get("critic", False) in (True, False)
         ):
             raise StructPriorError('init_from must be null or {"run", "step", "sha256"[, "critic"]} (written by --init-from)')
-        several = "," in self.robot
+        several = len(robot_names(self.robot)) > 1
         if several and self.actor not in AGNOSTIC_ACTORS:
             raise StructPriorError(f"several robots ({self.robot}) need a robot-agnostic actor: --actor ugt")
         spec = self.robot_spec

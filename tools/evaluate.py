@@ -47,7 +47,7 @@ def load_policy(path: str) -> tuple[ActorPolicy, RunConfig, dict]:
 
 def evaluate_dls(args) -> int:
     """`evaluate dls --robot R`: the reference controller's table (and stability study) alone."""
-    env = TrackingEnv(robots.resolve(args.robot or "iiwa"))
+    env = TrackingEnv(robots.resolve(args.robot or "iiwa", **({"ee": args.ee} if args.ee else {})))
     dls = DLSController.for_env(env)
     summary = {"dls": evaluate_policy(env, dls, args.episodes)[0]}
     print(f"dls on {env.spec_robot.name}, {args.episodes} held-out episodes")
@@ -65,6 +65,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("run", metavar="RUN_DIR_OR_CHECKPOINT", help="or 'dls' for the reference controller alone")
     p.add_argument("--robot", help="robot name or URDF for 'dls' (default iiwa); a run evaluates on its own robot, "
                    "a ugt run also on any other arm (comma-separated)")  # fmt: skip
+    p.add_argument("--ee", metavar="LINK", help="end-effector link of the --robot URDF(s) of a ugt run's zero-shot "
+                   "evaluation (a branching arm, e.g. with a gripper)")  # fmt: skip
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--stability", action="store_true", help="run the method §7 perturbation study too")
     p.add_argument(
@@ -86,6 +88,8 @@ def _main(argv: list[str] | None = None) -> int:
     policy, cfg, ck = load_policy(args.run)
     if cfg.actor in AGNOSTIC_ACTORS:
         return evaluate_agnostic(args, policy, cfg, ck, path)
+    if args.ee:
+        raise StructPriorError(f"{args.run} is bound to its robot's chain; --ee is for dls and ugt runs on other arms")
     if args.robot is not None and args.robot != cfg.robot:
         raise StructPriorError(
             f"{args.run} is a policy of robot '{cfg.robot}'; actors are bound to their robot's joints, drop --robot"
@@ -121,7 +125,10 @@ def evaluate_agnostic(args, policy: ActorPolicy, cfg: RunConfig, ck: dict, path)
     if args.stability:
         raise StructPriorError("--stability is not offered for the robot-agnostic actor yet; drop it")
     trained = [s["name"] for s in (cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec])]
-    specs = resolve_robots(args.robot) if args.robot else [robots.RobotSpec.from_dict(d) for d in (
+    if args.ee and not args.robot:
+        raise StructPriorError("--ee picks the end-effector of --robot arms; give --robot URDF too")
+    ee = {"ee": args.ee} if args.ee else {}
+    specs = resolve_robots(args.robot, **ee) if args.robot else [robots.RobotSpec.from_dict(d) for d in (
         cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec])]  # fmt: skip
     out = {"step": ck["step"], "actor": cfg.actor, "trained_on": trained, "episodes": args.episodes, "robots": {}}
     priors = {}

@@ -568,8 +568,12 @@ def ray_session(address: str | None, workers: int, cpus_per_trial: float, gpus_p
                 ray.init(address="local", num_cpus=max(1, math.ceil(workers * cpus_per_trial)),
                          num_gpus=None if gpus_per_trial else 0, object_store_memory=80 * 2**20, **kw)  # fmt: skip
         except Exception as exc:  # ConnectionError, RuntimeError, ValueError …: one line
-            where = f"at {address}" if address else "locally"
-            raise StructPriorError(f"cannot start Ray {where}: {printable(str(exc).splitlines()[0], 300)}") from None
+            first = printable(str(exc).splitlines()[0] if str(exc) else type(exc).__name__, 300)
+            if address:  # Ray's own words (e.g. "Token authentication") rarely say the address is wrong
+                raise StructPriorError(f"cannot connect to a Ray cluster at {printable(address, 80)} ({first}); "
+                                       "check the address (`ray status` on the head node), or leave --address out"
+                                       ) from None  # fmt: skip
+            raise StructPriorError(f"cannot start Ray locally: {first}") from None
     try:
         yield ray, time.perf_counter() - t0
     finally:

@@ -52,7 +52,17 @@ from tools.checkpoint import (
     run_lock,
 )
 from tools.common import run_cli, set_threads
-from tools.config import ALGOS, DEFAULT_PRESET, PRESETS, SHAC_ON_TD3, SIMS, RunConfig, preset, split_overrides
+from tools.config import (
+    ALGOS,
+    DEFAULT_PRESET,
+    PRESETS,
+    SHAC_ON_TD3,
+    SIMS,
+    RunConfig,
+    preset,
+    robot_names,
+    split_overrides,
+)
 from tools.trainer import (
     Trainer,
     build_trainer,
@@ -149,7 +159,7 @@ def new_config(args) -> RunConfig:
         over |= SHAC_ON_TD3
     # the robot-agnostic actor trains in the twin by default (several arms at once), as SHAC must
     sim = args.sim or ("kinematic" if algo == "shac" or args.actor in AGNOSTIC_ACTORS else base.sim)
-    arms = args.robot.count(",") + 1
+    arms = len(robot_names(args.robot))
     if args.num_envs:
         envs = args.num_envs
     elif sim == "pybullet" and arms > 1:  # one env per arm (each vector step steps them in turn)

@@ -66,7 +66,7 @@ from structprior.torch_kinematics import TorchArm
 from structprior.universal import RobotTable
 from tools.checkpoint import CHECKPOINT_NAME, check_like, first_line, non_finite, save_checkpoint
 from tools.common import read_jsonl, resolve_robots, spec_chain_and_prior
-from tools.config import RunConfig
+from tools.config import RunConfig, robot_names
 
 TRAIN_SEED_OFFSET = 2**32  # training resets never use the held-out seeds (10⁶ + i)
 
@@ -551,7 +551,7 @@ def resolve_specs(cfg: RunConfig, robot_overrides: dict | None = None) -> list[r
 def resolve_config(cfg: RunConfig, robot_overrides: dict | None = None) -> RunConfig:
     """``cfg`` with its robot spec(s) and prior preset fixed (what config.json records)."""
     specs = [s.pinned() for s in resolve_specs(cfg, robot_overrides)]  # each URDF by sha256 (issue 30)
-    recorded = [s.to_dict() for s in specs] if "," in cfg.robot else specs[0].to_dict()
+    recorded = [s.to_dict() for s in specs] if len(robot_names(cfg.robot)) > 1 else specs[0].to_dict()
     preset = resolve_prior_preset(cfg, specs[0]) if len(specs) == 1 else ("urdf" if cfg.prior == "auto" else cfg.prior)
     return replace(cfg, robot_spec=recorded, prior=preset)
 

@@ -111,3 +111,23 @@ def resume_after_its_urdf_changed(tmp: Path) -> Result:
 def evaluate_after_its_urdf_changed(tmp: Path) -> Result:
     run = _pinned_run(tmp)
     return cli("evaluate", [run, "--episodes", "1"])
+
+
+@case(11, expect="handled")
+def urdf_path_with_a_comma(tmp: Path) -> Result:
+    """A --robot value that is an existing file is one URDF, commas in its name and all."""
+    import shutil
+
+    src = robots.get("iiwa").urdf
+    shutil.copytree(src.parent / "meshes", tmp / "meshes")
+    shutil.copy(src, tmp / "arm,v2.urdf")
+    return cli("train", ["--preset", "quick", "--robot", tmp / "arm,v2.urdf", "--actor", "mlp", "--sim", "kinematic",
+                         "--num-envs", "2", "--threads", "1", "--steps", "200", "--warmup", "100", "--batch-size",
+                         "16", "--eval-episodes", "1", "--set", "mlp_hidden=32", "--set", "critic_hidden=32",
+                         "--out", tmp / "run"])  # fmt: skip
+
+
+@case(11, expect="handled")
+def evaluate_a_branching_urdf_with_ee(tmp: Path) -> Result:
+    """An arm with a gripper branches at the hand: --ee picks the chain, as for structprior build."""
+    return cli("evaluate", ["dls", "--robot", robots.get("panda").urdf, "--ee", "panda_hand", "--episodes", "1"])
