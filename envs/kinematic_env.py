@@ -16,8 +16,8 @@ tensors (:meth:`state_dict`), so training can checkpoint mid-episode and resume 
 
 Inputs follow the PyBullet env's rules (``envs.inputs``): actions (E, N) of real numbers, NaN/inf
 refused, finite values beyond ±a_max clipped (a float64 1e300 included: it is clamped before the
-cast to the env's dtype); seeds None or integers ≥ 0 (one ≥ 2⁶⁴ is folded to 64 bits by numpy's
-``SeedSequence``); ``num_envs`` an integer in [1, 2²⁰]; reset ``options`` only ``init_noise_std``.
+cast to the env's dtype); seeds None or integers ≥ 0 (one ≥ 2³² is folded to 32 bits by numpy's
+``SeedSequence``: torch's CPU generator keeps 32); ``num_envs`` an integer in [1, 2²⁰]; reset ``options`` only ``init_noise_std``.
 ``step()`` before the first ``reset()`` (or ``load_state_dict``) or after ``close()`` is refused.
 
 Autograd: ``step`` is differentiable w.r.t. actions that require grad (reward, observation and the
@@ -164,8 +164,10 @@ class KinematicTrackingVectorEnv(VectorEnv):
         options = I.check_options(options, {"init_noise_std": "a number ≥ 0 (rad)"})
         sigma = I.noise_std(options.get("init_noise_std", self.cfg.init_noise_std))
         if seed is not None:
-            if seed >= 2**64:  # torch takes 64 bits: fold a bigger seed, still one stream per seed
-                seed = int(np.random.SeedSequence(seed).generate_state(1, np.uint64)[0])
+            # torch's CPU generator (mt19937) keeps only a seed's low 32 bits, so seeds s and s + 2³² would
+            # share one stream: fold every seed past 32 bits through numpy's SeedSequence instead
+            if seed >= 2**32:
+                seed = int(np.random.SeedSequence(seed).generate_state(1, np.uint32)[0])
             self.gen.manual_seed(seed)
         self.detach()  # a new episode for every env: no gradient reaches back into the last ones
         self._reset_idx(torch.arange(self.num_envs, device=self.device), sigma)

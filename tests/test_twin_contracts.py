@@ -15,7 +15,7 @@ from envs.kinematic_env import KinematicTrackingVectorEnv
 from structprior import extract_chain
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture  # per test, not per module: mutation testing credits a constructor to the test that builds it
 def twin64():
     return KinematicTrackingVectorEnv("iiwa", num_envs=5, dtype=torch.float64)
 
@@ -26,9 +26,12 @@ def refusal(fn, *args, **kw) -> str:
     return str(e.value)
 
 
-def test_signature_defaults():
+def test_defaults():
     p = inspect.signature(KinematicTrackingVectorEnv).parameters
     assert (p["robot"].default, p["num_envs"].default, p["compile"].default) == ("iiwa", 64, False)
+    env = KinematicTrackingVectorEnv()
+    assert (env.spec_robot.name, env.num_envs, env.dtype) == ("iiwa", 64, torch.float32)
+    assert env._transition == env._transition_eager and env.ready is False  # eager unless compile=True
 
 
 def test_gymnasium_spaces(twin64):
@@ -68,15 +71,17 @@ def _first_targets(env, seed: int, state: bool = False):
 
 def test_seed_picks_the_target_stream_and_large_seeds_fold(twin64):
     env = twin64
-    for seed in (0, 200, 2**64 - 1):
+    for seed in (0, 200, 2**32 - 1):  # torch's stream of the seed itself
         env.reset(seed=seed)
         torch.testing.assert_close(env.goal, _first_targets(env, seed), rtol=0, atol=0)
-    folded = int(np.random.SeedSequence(2**64).generate_state(1, np.uint64)[0])
-    env.reset(seed=2**64)
-    torch.testing.assert_close(env.goal, _first_targets(env, folded), rtol=0, atol=0)
-    env.reset(seed=2**70)
-    folded = int(np.random.SeedSequence(2**70).generate_state(1, np.uint64)[0])
-    torch.testing.assert_close(env.goal, _first_targets(env, folded), rtol=0, atol=0)
+    for seed in (2**32, 2**64 - 1, 2**64, 2**70):  # past 32 bits, which torch's CPU generator keeps: folded
+        env.reset(seed=seed)
+        folded = int(np.random.SeedSequence(seed).generate_state(1, np.uint32)[0])
+        torch.testing.assert_close(env.goal, _first_targets(env, folded), rtol=0, atol=0)
+    env.reset(seed=1)
+    first = env.goal.clone()
+    env.reset(seed=2**32 + 1)
+    assert not torch.equal(env.goal, first)  # not torch's low-32-bit alias of seed 1
     fresh = KinematicTrackingVectorEnv("iiwa", num_envs=5, dtype=torch.float64)
     fresh.reset()  # a fresh twin's generator starts at seed 0
     torch.testing.assert_close(fresh.goal, _first_targets(fresh, 0), rtol=0, atol=0)
@@ -113,6 +118,9 @@ def test_initial_noise_option_perturbs_each_env_independently():
     again = env.q.clone()
     env.reset(seed=4, options={"init_noise_std": 0.05})
     assert torch.equal(env.q, again)  # the noise comes from the env's seeded generator
+    g = torch.Generator().manual_seed(4)  # the noise is the generator's first draw, before the targets
+    want = (env.home + 0.05 * torch.randn(64, 7, generator=g, dtype=torch.float64)).clamp(env.lower, env.upper)
+    assert torch.equal(env.q, want)
     env.reset(seed=4, options={"init_noise_std": 0.0})
     torch.testing.assert_close(env.goal, _first_targets(env, 4), rtol=0, atol=0)  # σ = 0 draws no noise
     assert torch.equal(env.q, env.home.expand(64, -1))
@@ -138,8 +146,8 @@ def test_step_info_names(twin64):
 def test_reference_takes_an_explicit_step(twin64):
     env = twin64
     env.reset(seed=0)
-    t = torch.full((5,), 100)
-    torch.testing.assert_close(env.reference(t), env.p0 + 0.5 * (env.goal - env.p0))
+    t = torch.full((5,), 67)  # 67/200 is not a float32 number: the fraction is computed in the env's dtype
+    assert torch.equal(env.reference(t), env.p0 + (torch.tensor(67.0, dtype=torch.float64) / 200) * (env.goal - env.p0))
     torch.testing.assert_close(env.reference(), env.p0)  # t = 0 after a reset
 
 
@@ -182,6 +190,9 @@ def test_refusal_wording():
         assert "state t holds values of the wrong type" in refusal(env.load_state_dict, good | {"t": t})
     env.load_state_dict(good | {"q": good["q"].double()})
     assert env.q.dtype == torch.float32  # a saved state takes the env's dtype
+    assert refusal(env.reset, options={"noise": 1}) == (
+        "unknown reset option 'noise'; known: init_noise_std: a number ≥ 0 (rad)"
+    )
     env.close()
     assert refusal(env.reset) == "this env is closed; make a new KinematicTrackingVectorEnv"
 
