@@ -16,7 +16,7 @@ seeds) are fixed; each keeps its failing input as an explicit ``@example``.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, fields
+from dataclasses import asdict, fields, replace
 
 import numpy as np
 import pytest
@@ -57,7 +57,7 @@ from structprior.prior import (
     range_coupling,
     symmetry,
 )
-from tools.config import CHOICES, RUN_RANGES, RunConfig
+from tools.config import CHOICES, MAX_SHAC_WINDOW, RUN_RANGES, RunConfig
 
 ROBOTS = robots.names()
 TRACKING = make_task("tracking")  # its observation holds a_prev: the applied (clipped) action is visible
@@ -590,6 +590,10 @@ def run_configs(draw) -> RunConfig:
         | st.fixed_dictionaries({"run": TEXT, "step": st.integers(0, 10**12), "sha256": TEXT, "critic": st.booleans()})
     )
     run = {k: draw(number(int, r)) for k, r in RUN_RANGES.items()}
+    shac = draw(shac_configs)
+    if algo == "shac":  # a SHAC window's h·E is bounded (tools.config.MAX_SHAC_WINDOW)
+        run["num_envs"] = min(run["num_envs"], MAX_SHAC_WINDOW // shac.horizon) or 1
+        shac = replace(shac, horizon=min(shac.horizon, MAX_SHAC_WINDOW // run["num_envs"]))
     return RunConfig(
         robot=robot,
         actor=actor,
@@ -602,7 +606,7 @@ def run_configs(draw) -> RunConfig:
         net=draw(net_configs()),
         td3=draw(td3_configs),
         task=draw(task_configs),
-        shac=draw(shac_configs),
+        shac=shac,
         init_from=init_from,
         robot_spec=robot_spec,
         **run,
