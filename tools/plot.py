@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from math import nan
 from pathlib import Path
 
 import matplotlib
@@ -17,21 +18,36 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from structprior.errors import StructPriorError  # noqa: E402
-from tools.common import run_cli  # noqa: E402
+from structprior.errors import StructPriorError, printable  # noqa: E402
+from tools.common import read_jsonl, run_cli  # noqa: E402
 
 PANELS = (("success", "success rate"), ("rmse", "tracking RMSE (m)"), ("return", "episode return"))
+
+
+def _json_file(path: Path, default=None):
+    """A small JSON file of a run (untrusted: a hand-edited or torn file is one line, not a traceback)."""
+    if not path.exists():
+        return default
+    try:
+        if not path.is_file() or path.stat().st_size > 10 * 2**20:
+            raise ValueError("not a small regular file")
+        return json.loads(path.read_text())
+    except (OSError, ValueError, RecursionError) as exc:
+        raise StructPriorError(f"cannot read {path} ({printable(str(exc), 120)}); give run directories made by "
+                               "`train`") from None  # fmt: skip
 
 
 def load_run(run: Path) -> tuple[str, list[dict], dict]:
     metrics = run / "metrics.jsonl"
     if not metrics.is_file():
         raise StructPriorError(f"{run} has no metrics.jsonl; give run directories made by `train`")
-    rows = [json.loads(ln) for ln in metrics.read_text().splitlines() if ln.strip()]
-    cfg = json.loads((run / "config.json").read_text())
-    ref_path = run / "reference.json"
-    ref = json.loads(ref_path.read_text()) if ref_path.exists() else {}
-    return f"{cfg['actor']} ({cfg['sim'] if 'sim' in cfg else 'pybullet'}, seed {cfg['seed']})", rows, ref
+    rows = read_jsonl(metrics, numeric=True)[0]  # torn or edited lines are left out
+    cfg, ref = _json_file(run / "config.json"), _json_file(run / "reference.json", {})
+    if not isinstance(cfg, dict) or not isinstance(ref, dict):
+        raise StructPriorError(f"{run}: config.json or reference.json is not a JSON object; give run directories "
+                               "made by `train`")  # fmt: skip
+    label = f"{cfg.get('actor', '?')} ({cfg.get('sim', 'pybullet')}, seed {cfg.get('seed', '?')})"
+    return printable(label, 80), rows, ref
 
 
 def _main(argv: list[str] | None = None) -> int:
@@ -48,12 +64,13 @@ def _main(argv: list[str] | None = None) -> int:
             raise StructPriorError(f"{run}/metrics.jsonl has no wall_s column (older run); plot it with --x steps")
         xs = [r["wall_s"] / 60 if args.x == "wall" else r["step"] for r in rows]
         for ax, (key, _) in zip(axes, PANELS):
-            ax.plot(xs, [r[key] for r in rows], marker="o", ms=3, label=label)
+            ax.plot(xs, [nan if r.get(key) is None else r[key] for r in rows], marker="o", ms=3, label=label)
         refs.append(ref)
     for ax, (key, _) in zip(axes, PANELS):
         for i, ref in enumerate(refs):
-            if key in ref:  # runs on one robot share the held-out targets, hence one DLS line
-                ax.axhline(ref[key]["mean"], ls="--", lw=1, color="k", label="DLS reference" if i == 0 else None)
+            mean = ref.get(key, {}).get("mean") if isinstance(ref.get(key), dict) else None
+            if isinstance(mean, int | float):  # runs on one robot share the held-out targets: one DLS line
+                ax.axhline(mean, ls="--", lw=1, color="k", label="DLS reference" if i == 0 else None)
     for ax, (_, title) in zip(axes, PANELS):
         ax.set_xlabel("training wall-clock (min)" if args.x == "wall" else "environment steps")
         ax.set_title(title)
