@@ -4,6 +4,10 @@ under two names. Each ends in one line before any harm, or as a user would expec
 
 from __future__ import annotations
 
+import atexit
+import functools
+import shutil
+import tempfile
 from pathlib import Path
 
 import torch
@@ -81,8 +85,6 @@ def results_folder_is_the_study(tmp: Path) -> Result:
 
 def _pinned_run(tmp: Path) -> Path:
     """A tiny finished run on a URDF copied into tmp (the file the run pins by sha256)."""
-    import shutil
-
     src = robots.get("iiwa").urdf
     shutil.copytree(src.parent / "meshes", tmp / "arm" / "meshes")
     urdf = tmp / "arm" / "arm.urdf"
@@ -116,8 +118,6 @@ def evaluate_after_its_urdf_changed(tmp: Path) -> Result:
 @case(11, expect="handled")
 def urdf_path_with_a_comma(tmp: Path) -> Result:
     """A --robot value that is an existing file is one URDF, commas in its name and all."""
-    import shutil
-
     src = robots.get("iiwa").urdf
     shutil.copytree(src.parent / "meshes", tmp / "meshes")
     shutil.copy(src, tmp / "arm,v2.urdf")
@@ -131,3 +131,37 @@ def urdf_path_with_a_comma(tmp: Path) -> Result:
 def evaluate_a_branching_urdf_with_ee(tmp: Path) -> Result:
     """An arm with a gripper branches at the hand: --ee picks the chain, as for structprior build."""
     return cli("evaluate", ["dls", "--robot", robots.get("panda").urdf, "--ee", "panda_hand", "--episodes", "1"])
+
+
+@functools.cache
+def _ugt_run() -> Path:
+    """One tiny robot-agnostic run (iiwa + UR5), built once for the evaluate cases."""
+    root = Path(tempfile.mkdtemp(prefix="structprior-hostile-ugt-"))
+    atexit.register(shutil.rmtree, root, True)
+    r = cli("train", [*SHAC, "--actor", "ugt", "--task", "tracking", "--robot", "iiwa,ur5", "--steps", "128",
+                      "--eval-every", "128", "--out", root / "run"])  # fmt: skip
+    if r.code != 0:
+        raise RuntimeError(r.err[-2000:])
+    return root / "run"
+
+
+@case(11)
+def evaluate_the_same_arm_twice(tmp: Path) -> Result:
+    urdf = robots.get("ur5").urdf
+    return cli("evaluate", [_ugt_run(), "--robot", f"ur5,{urdf}", "--episodes", "1"])
+
+
+def _names_the_arm_first(tmp: Path, result: Result) -> str | None:
+    if "arm11" not in result.err:
+        return f"the message names no arm: {result.err.strip()!r}"
+    return "an arm was evaluated before the refusal" if "held-out episodes" in result.out else None
+
+
+@case(11, check=_names_the_arm_first)
+def evaluate_an_arm_with_too_many_joints(tmp: Path) -> Result:
+    """An 11-joint arm after a good one: refused first, naming the arm, before any is evaluated."""
+    from conftest import urdf_text
+
+    joints = [(f"j{i}", "revolute", f"l{i}", f"l{i + 1}", "0.08 0 0.02") for i in range(11)]
+    (tmp / "arm11.urdf").write_text(urdf_text(joints, name="arm11"))
+    return cli("evaluate", [_ugt_run(), "--robot", f"ur5,{tmp / 'arm11.urdf'}", "--episodes", "1"])
