@@ -172,8 +172,9 @@ def merged_table(paths: list[str], out: str | None) -> int:
 def unkilled(paths: list[str], modules: list[str]) -> list[str]:
     """The mutants of earlier runs, in ``modules``, that no test killed and that are not marked equivalent."""
     statuses: dict[str, str] = {}
-    for p in paths:
-        statuses |= json.loads(Path(p).read_text())["statuses"]
+    for p in paths:  # merged as --table merges: a later "not checked" does not undo an earlier verdict
+        doc = json.loads(Path(p).read_text())["statuses"]
+        statuses |= {k: v for k, v in doc.items() if v != "not checked" or k not in statuses}
     equivalent = load_equivalent()
     return sorted(n for n, st in statuses.items() if st not in ("killed", "timeout") and n not in equivalent
                   and module_of(n) in modules)  # fmt: skip
