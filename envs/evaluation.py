@@ -2,9 +2,14 @@
 
 A policy is anything that satisfies :class:`Policy` — ``act(obs) → action`` — or a bare callable;
 ``reset(obs)`` (or ``reset(obs, info)``, which also gets the reset's ``info``, e.g. ``p_ref`` = the
-reference's start p_0), when present, is called at each episode start. Held-out episode i uses
-``reset(seed=HELD_OUT_SEED + i)``; training never draws these seeds (its first reset is seeded
-2³² + a hash of the run seed, and later resets continue that stream).
+reference's start p_0), when present, is called at each episode start.
+
+Targets come in three disjoint sets (issue 26), named once in :data:`TARGET_SETS`: *training*
+draws (a run's first reset is seeded 2³² + a hash of the run seed, later resets continue that
+stream), the *validation* set every choice is made on (episode i: ``reset(seed=1_000_000 + i)``;
+what ``train`` evaluates on, and ``evaluate``'s default), and the *test* set kept for reporting a
+result (``reset(seed=2_000_000 + i)``; ``evaluate --targets test``, each use logged in
+results/test_log.jsonl). Each set holds up to :data:`TARGET_SET_SIZE` episodes.
 """
 
 from __future__ import annotations
@@ -19,7 +24,20 @@ import numpy as np
 from envs.metrics import EpisodeRecorder
 from envs.tracking_env import TrackingEnv
 
-HELD_OUT_SEED = 1_000_000
+TARGET_SETS = {"validation": 1_000_000, "test": 2_000_000}  # the seed of each set's first episode
+TARGET_SET_SIZE = 1_000_000  # episodes per set: the ranges cannot overlap, nor reach training's ≥ 2³²
+HELD_OUT_SEED = TARGET_SETS["validation"]  # what training evaluates on
+
+
+def target_seed0(name: str, episodes: int = 1) -> int:
+    """The first reset seed of target set ``name`` (one line for an unknown set or too many episodes)."""
+    if name not in TARGET_SETS:
+        raise ValueError(f"unknown target set {name!r}; known: {', '.join(TARGET_SETS)}")
+    if not 1 <= episodes <= TARGET_SET_SIZE:
+        raise ValueError(f"a target set holds 1 to {TARGET_SET_SIZE} episodes, not {episodes}")
+    return TARGET_SETS[name]
+
+
 STABILITY_LEVELS = (0.05, 0.10, 0.15, 0.20, 0.25)
 
 
@@ -107,13 +125,14 @@ def evaluate_policy(
 
 
 def stability_study(
-    env: TrackingEnv, policy, episodes: int = 20, levels: Iterable[float] = STABILITY_LEVELS
+    env: TrackingEnv, policy, episodes: int = 20, levels: Iterable[float] = STABILITY_LEVELS, seed0: int = HELD_OUT_SEED
 ) -> dict[float, dict[str, dict[str, float]]]:
     """method §7: the same held-out targets at each initial joint perturbation σ_q; the arm starts
     perturbed and the reference line starts at the unperturbed home end-effector position, so the
     policy has an error to recover from (``reference_start="home"``)."""
     return {
-        float(s): evaluate_policy(env, policy, episodes, init_noise_std=s, reference_start="home")[0] for s in levels
+        float(s): evaluate_policy(env, policy, episodes, init_noise_std=s, seed0=seed0, reference_start="home")[0]
+        for s in levels
     }
 
 

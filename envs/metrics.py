@@ -39,6 +39,13 @@ def distance_to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarr
     return np.linalg.norm(p - (a + s[:, None] * ab), axis=1)
 
 
+# the strict tracking criterion (issue 26): an episode is *tracked* when its time-aligned error stays
+# within TRACKED_MAX_ERROR at every step and it ends within TRACKED_END_ERROR of the goal; the paper's
+# "success" (within 5 cm of the goal at any step) also credits a controller that rushes to the goal
+TRACKED_MAX_ERROR = 0.02  # m
+TRACKED_END_ERROR = 0.01  # m
+
+
 def episode_metrics(
     p_ee: np.ndarray,
     p_ref: np.ndarray,
@@ -68,6 +75,8 @@ def episode_metrics(
         "end_point_error": float(d[-1]),
         "path_length": float(np.linalg.norm(steps, axis=1).sum()),
         "action_smoothness": float(np.linalg.norm(da, axis=1).mean()) if len(da) else 0.0,
+        "max_tracking_error": float(track.max()),
+        "tracked": float(track.max() <= TRACKED_MAX_ERROR and d[-1] <= TRACKED_END_ERROR),
     }
 
 

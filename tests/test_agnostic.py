@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from conftest import one_line_error, urdf_text
+from conftest import quick_train as train_main
 
 import robots
 from agents import NetConfig, make_actor
@@ -27,7 +28,6 @@ from structprior.universal import MAX_JOINTS, NODE_DIM, RobotTable, joint_descri
 from tools.checkpoint import load_checkpoint
 from tools.common import spec_chain_and_prior
 from tools.evaluate import main as evaluate_main
-from conftest import quick_train as train_main
 
 TRACKING = make_task("tracking")
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from conftest import one_line_error
+from conftest import quick_train as train_main
 
 import envs
 import robots
@@ -21,7 +22,6 @@ from envs.kinematic_env import KinematicTrackingVectorEnv
 from envs.tracking_env import TrackingEnv
 from structprior import build_prior, extract_chain
 from tools.evaluate import main as evaluate_main
-from conftest import quick_train as train_main
 
 XARM = robots.example_robot_data_share() / "example-robot-data/robots/xarm_description/urdf/xarm7.urdf"
 TINY = ["--device", "cpu", "--steps", "400", "--warmup", "200", "--batch-size", "32", "--eval-episodes", "1"]

@@ -95,3 +95,42 @@ def test_evaluation_uses_the_env_threshold():
     rec = run_episode(env, lambda obs: np.zeros(env.n), seed=0)
     env.close()
     assert rec.threshold == 0.2 and rec.cfg is env.cfg
+
+
+def test_tracked_needs_every_step_within_2cm_and_the_end_within_1cm():
+    """The strict criterion (issue 26): max time-aligned error ≤ 2 cm and end-point error ≤ 1 cm."""
+    from envs.metrics import TRACKED_END_ERROR, TRACKED_MAX_ERROR, episode_metrics
+
+    assert (TRACKED_MAX_ERROR, TRACKED_END_ERROR) == (0.02, 0.01)
+    T = 50
+    goal = np.array([0.5, 0.0, 0.5])
+    p_ref = np.linspace([0.0, 0.0, 0.5], goal, T + 1)
+    r, a = np.zeros(T), np.zeros((T, 7))
+
+    def tracked(bump: float, end: float) -> float:
+        p = p_ref.copy()
+        p[20, 1] += bump  # one step off the reference, sideways
+        p[-1, 1] += end  # the last step off the goal (and off the reference's end)
+        m = episode_metrics(p, p_ref, goal, r, a)
+        assert m["max_tracking_error"] == pytest.approx(max(bump, end))
+        return m["tracked"]
+
+    assert tracked(0.019, 0.009) == 1.0
+    assert tracked(0.021, 0.009) == 0.0  # one step past 2 cm
+    assert tracked(0.019, 0.011) == 0.0  # ends past 1 cm
+    assert tracked(0.0, 0.0) == 1.0
+
+
+@pytest.mark.parametrize("robot", ["iiwa", "panda", "ur5"])
+def test_dls_tracks_by_the_strict_criterion(robot):
+    """DLS is the ceiling: wherever it tracks, it must pass the criterion the learners are held to."""
+    from envs import TrackingEnv
+    from envs.dls import DLSController
+    from envs.evaluation import evaluate_policy
+
+    env = TrackingEnv(robot, task="tracking")
+    try:
+        summary, _ = evaluate_policy(env, DLSController.for_env(env), 5)
+    finally:
+        env.close()
+    assert summary["tracked"]["mean"] == 1.0 and summary["max_tracking_error"]["mean"] < 0.02

@@ -13,13 +13,13 @@ from pathlib import Path
 import pytest
 import torch
 from conftest import on_quick, one_line_error
+from conftest import quick_train as train_main
 
 from agents import NetConfig, make_actor
 from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
 from tools.checkpoint import load_checkpoint
 from tools.evaluate import main as evaluate_main
-from conftest import quick_train as train_main
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--steps", "1200", "--warmup", "200", "--batch-size", "32", "--eval-every", "600", "--eval-episodes", "1"]
@@ -207,3 +207,29 @@ def test_compiled_kinematic_run_saves_plain_weights_that_evaluate(tmp_path, caps
     capsys.readouterr()
     assert evaluate_main([str(run), "--episodes", "1"]) == 0
     assert "rmse" in capsys.readouterr().out
+
+
+def test_evaluate_targets_validation_or_test_and_test_use_is_logged(tmp_path, capsys, monkeypatch):
+    """Three disjoint target sets (issue 26): train evaluates on validation; evaluate --targets test
+    scores other targets and appends the use to the test log."""
+    import tools.evaluate as ev
+    from envs.evaluation import TARGET_SET_SIZE, TARGET_SETS
+
+    lo = sorted(TARGET_SETS.values())
+    assert lo[0] + TARGET_SET_SIZE <= lo[1] and lo[1] + TARGET_SET_SIZE <= 2**32  # disjoint, below training's
+    log = tmp_path / "test_log.jsonl"
+    monkeypatch.setattr(ev, "TEST_LOG", log)
+    run = tmp_path / "r"
+    assert train_main(["--actor", "mlp", "--device", "cpu", "--out", str(run), "--steps", "200", "--warmup", "200",
+                       "--eval-episodes", "2", "--eval-every", "200"]) == 0  # fmt: skip
+    row = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
+    assert row["target_seed0"] == TARGET_SETS["validation"] and "tracked" in row
+    assert ev.main([str(run), "--episodes", "2"]) == 0 and not log.exists()
+    val = json.loads((run / "evaluation.json").read_text())
+    assert val["targets"] == "validation"
+    assert ev.main([str(run), "--episodes", "2", "--targets", "test"]) == 0
+    test = json.loads((run / "evaluation.json").read_text())
+    assert test["targets"] == "test" and test["metrics"]["dls"] != val["metrics"]["dls"]
+    assert json.loads(log.read_text())["command"][-2:] == ["--targets", "test"]
+    ref = json.loads((run / "reference.json").read_text())  # DLS on what training evaluated on
+    assert val["metrics"]["dls"]["rmse"]["mean"] == pytest.approx(ref["rmse"]["mean"], rel=1e-9)

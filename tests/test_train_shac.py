@@ -8,11 +8,11 @@ import json
 import pytest
 import torch
 from conftest import one_line_error
+from conftest import quick_train as train_main
 from test_train_cli import final_actor, kill_and_resume
 
 from tools.checkpoint import load_checkpoint
 from tools.evaluate import main as evaluate_main
-from conftest import quick_train as train_main
 
 # h·E = 8·8 = 64 transitions per window
 SHAC = ["--algo", "shac", "--task", "tracking", "--num-envs", "8", "--set", "shac.horizon=8", "--eval-episodes", "1"]

@@ -7,9 +7,11 @@ DLS reference beside it. Writes ``evaluation.json`` next to the checkpoint. A ro
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
 import sys
+from pathlib import Path
 
 import torch
 
@@ -17,7 +19,7 @@ import robots
 from agents import AGNOSTIC_ACTORS, ActorPolicy, UniversalPolicy, make_actor
 from envs import TrackingEnv
 from envs.dls import DLSController
-from envs.evaluation import STABILITY_LEVELS, evaluate_policy, format_table, stability_study
+from envs.evaluation import STABILITY_LEVELS, TARGET_SETS, evaluate_policy, format_table, stability_study
 from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
 from structprior.layout import ObsLayout
@@ -49,11 +51,11 @@ def evaluate_dls(args) -> int:
     """`evaluate dls --robot R`: the reference controller's table (and stability study) alone."""
     env = TrackingEnv(robots.resolve(args.robot or "iiwa", **({"ee": args.ee} if args.ee else {})))
     dls = DLSController.for_env(env)
-    summary = {"dls": evaluate_policy(env, dls, args.episodes)[0]}
-    print(f"dls on {env.spec_robot.name}, {args.episodes} held-out episodes")
+    summary = {"dls": evaluate_policy(env, dls, args.episodes, seed0=seed0(args))[0]}
+    print(f"dls on {env.spec_robot.name}, {args.episodes} {args.targets} episodes")
     print(format_table(summary))
     if args.stability:
-        study = stability_study(env, dls, args.episodes)
+        study = stability_study(env, dls, args.episodes, seed0=seed0(args))
         print("\nstability study (method §7)")
         print(format_table({f"σ_q={s:.2f}": v for s, v in study.items()}))
     env.close()
@@ -68,6 +70,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--ee", metavar="LINK", help="end-effector link of the --robot URDF(s) of a ugt run's zero-shot "
                    "evaluation (a branching arm, e.g. with a gripper)")  # fmt: skip
     p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--targets", choices=list(TARGET_SETS), default="validation",
+                   help="validation (default: what every choice is made on) or test (only to report a final "
+                        "result; each use is logged in results/test_log.jsonl)")  # fmt: skip
     p.add_argument("--stability", action="store_true", help="run the method §7 perturbation study too")
     p.add_argument(
         "--threads", type=int, help="torch CPU threads (default: 1 on machines with ≤ 2 cores, else torch's default)"
@@ -75,11 +80,30 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def seed0(args) -> int:
+    return TARGET_SETS[args.targets]
+
+
+def log_test_use(argv: list[str] | None) -> None:
+    """A report on the test targets is logged (results/test_log.jsonl): how often the test set was
+    looked at is part of the evidence (issue 26)."""
+    row = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+           "command": ["evaluate", *(sys.argv[1:] if argv is None else argv)]}  # fmt: skip
+    try:
+        TEST_LOG.parent.mkdir(parents=True, exist_ok=True)
+        with TEST_LOG.open("a") as fh:
+            fh.write(json.dumps(row) + "\n")
+    except OSError as exc:
+        raise StructPriorError(f"cannot log this test-set use in {TEST_LOG} ({exc.strerror}); fix that first") from None
+
+
 def _main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     set_threads(args.threads)
     if not 1 <= args.episodes <= 10_000:
         raise StructPriorError(f"--episodes must be between 1 and 10000, got {args.episodes}")
+    if args.targets == "test":
+        log_test_use(argv)
     if args.run == "dls":
         return evaluate_dls(args)
     path = resolve_checkpoint(args.run).parent / "evaluation.json"
@@ -99,14 +123,16 @@ def _main(argv: list[str] | None = None) -> int:
     dls = DLSController.for_env(env)
     with torch.no_grad():
         results = {
-            cfg.actor: evaluate_policy(env, policy, args.episodes)[0],
-            "dls": evaluate_policy(env, dls, args.episodes)[0],
+            cfg.actor: evaluate_policy(env, policy, args.episodes, seed0=seed0(args))[0],
+            "dls": evaluate_policy(env, dls, args.episodes, seed0=seed0(args))[0],
         }
-    print(f"{cfg.actor} on {cfg.robot}, step {ck['step']}, {args.episodes} held-out episodes")
+    print(f"{cfg.actor} on {cfg.robot}, step {ck['step']}, {args.episodes} {args.targets} episodes")
     print(format_table(results))
-    out = {"step": ck["step"], "robot": cfg.robot, "actor": cfg.actor, "episodes": args.episodes, "metrics": results}
+    out = {"step": ck["step"], "robot": cfg.robot, "actor": cfg.actor, "episodes": args.episodes,
+           "targets": args.targets, "metrics": results}  # fmt: skip
     if args.stability:
-        study = {name: stability_study(env, pol, args.episodes) for name, pol in ((cfg.actor, policy), ("dls", dls))}
+        pols = ((cfg.actor, policy), ("dls", dls))
+        study = {name: stability_study(env, pol, args.episodes, seed0=seed0(args)) for name, pol in pols}
         keys = ("negative_dV_ratio", "final_error", "recovery_step", "stability_success")
         print("\nstability study (method §7)")
         for sigma in STABILITY_LEVELS:
@@ -130,7 +156,8 @@ def evaluate_agnostic(args, policy: ActorPolicy, cfg: RunConfig, ck: dict, path)
     ee = {"ee": args.ee} if args.ee else {}
     specs = resolve_robots(args.robot, **ee) if args.robot else [robots.RobotSpec.from_dict(d) for d in (
         cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec])]  # fmt: skip
-    out = {"step": ck["step"], "actor": cfg.actor, "trained_on": trained, "episodes": args.episodes, "robots": {}}
+    out = {"step": ck["step"], "actor": cfg.actor, "trained_on": trained, "episodes": args.episodes,
+           "targets": args.targets, "robots": {}}  # fmt: skip
     priors = {}
     for spec in specs:  # every arm checked before any is evaluated
         priors[spec.name] = prior = spec_chain_and_prior(spec, cfg.prior)[1]
@@ -145,13 +172,16 @@ def evaluate_agnostic(args, policy: ActorPolicy, cfg: RunConfig, ck: dict, path)
             table = RobotTable(prior, env.layout, env.a_max, arm)
             with torch.no_grad():
                 results = {
-                    cfg.actor: evaluate_policy(env, UniversalPolicy(policy.actor, table), args.episodes)[0],
-                    "dls": evaluate_policy(env, DLSController.for_env(env), args.episodes)[0],
+                    cfg.actor: evaluate_policy(
+                        env, UniversalPolicy(policy.actor, table), args.episodes, seed0=seed0(args)
+                    )[0],
+                    "dls": evaluate_policy(env, DLSController.for_env(env), args.episodes, seed0=seed0(args))[0],
                 }
         finally:
             env.close()
         seen = "trained on" if spec.name in trained else "zero-shot"
-        print(f"\n{cfg.actor} on {spec.name} ({prior.n} joints, {seen}), step {ck['step']}, {args.episodes} held-out episodes")
+        print(f"\n{cfg.actor} on {spec.name} ({prior.n} joints, {seen}), step {ck['step']}, "
+              f"{args.episodes} {args.targets} episodes")
         print(format_table(results))
         out["robots"][spec.name] = {"joints": prior.n, "seen": spec.name in trained, "metrics": results}
     atomic_write_text(path, json.dumps(out, indent=1))
@@ -159,6 +189,7 @@ def evaluate_agnostic(args, policy: ActorPolicy, cfg: RunConfig, ck: dict, path)
     return 0
 
 
+TEST_LOG = Path(__file__).resolve().parents[1] / "results" / "test_log.jsonl"
 main = run_cli(_main, "evaluate")
 
 if __name__ == "__main__":

@@ -53,7 +53,7 @@ from agents import ACTORS, AGNOSTIC_ACTORS, TD3, ReplayBuffer, TwinCritic, Unive
 from agents.policy import ActorPolicy
 from agents.shac import SHAC
 from envs.dls import DLSController
-from envs.evaluation import run_episodes, summarize
+from envs.evaluation import HELD_OUT_SEED, run_episodes, summarize
 from envs.multi import MultiRobotPyBulletEnv, MultiRobotTwinEnv
 from envs.task import observation_layout
 from envs.tracking_env import TrackingEnv
@@ -244,6 +244,7 @@ class Trainer:
                 row |= {f"{name}/{k}": v["mean"] for k, v in summarize(e.metrics() for e in eps).items()}
         self._count_eval(time.perf_counter() - t0)
         row["wall_s"], row["train_s"] = self.wall_s(), self.train_s()
+        row["target_seed0"] = HELD_OUT_SEED  # training evaluates on the validation set (envs.evaluation)
         append_jsonl(self.run_dir / "metrics.jsonl", row)
         self.last_eval = {"success": row["success"], "rmse": row["rmse"]}
         if self.logger:  # the first held-out episode doubles as the recorded rollout
