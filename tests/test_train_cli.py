@@ -233,3 +233,23 @@ def test_evaluate_targets_validation_or_test_and_test_use_is_logged(tmp_path, ca
     assert json.loads(log.read_text())["command"][-2:] == ["--targets", "test"]
     ref = json.loads((run / "reference.json").read_text())  # DLS on what training evaluated on
     assert val["metrics"]["dls"]["rmse"]["mean"] == pytest.approx(ref["rmse"]["mean"], rel=1e-9)
+
+
+def test_a_new_run_refused_under_its_lock_leaves_no_folder(tmp_path, capsys, monkeypatch):
+    """A refusal after the run folder was made (under the lock: the --init-from source re-read, the
+    trainer built) removes the folder it made, lock file and all; a folder that existed stays."""
+    import tools.train as tr
+    from structprior.errors import StructPriorError
+
+    def refuse(*a, **k):
+        raise StructPriorError("refused after the folder was made")
+
+    monkeypatch.setattr(tr, "start", refuse)
+    argv = ["--actor", "mlp", "--device", "cpu", "--steps", "200", "--warmup", "200", "--eval-episodes", "1"]
+    new = tmp_path / "new"
+    assert "refused after the folder was made" in one_line_error(capsys, train_main, [*argv, "--out", str(new)])
+    assert not new.exists()
+    old = tmp_path / "old"
+    old.mkdir()
+    one_line_error(capsys, train_main, [*argv, "--out", str(old)])
+    assert old.is_dir() and not any(p.name != ".train.lock" for p in old.iterdir())
