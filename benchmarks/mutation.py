@@ -53,7 +53,7 @@ TESTS = [
     "tests/test_run_safety.py", "tests/test_dls.py", "tests/test_pinned_maths.py", "tests/test_properties.py",
     "tests/test_learner_maths.py", "tests/test_aggregate_stats.py", "tests/test_refusals.py",
     "tests/test_shac_details.py", "tests/test_prior_files.py", "tests/test_task_contracts.py",
-    "tests/test_twin_contracts.py",
+    "tests/test_twin_contracts.py", "tests/test_aggregate_curves.py",
 ]  # fmt: skip
 # functions that draw, parse a command line or copy files: no equation in them. Their mutants are run
 # and shown in the "whole module" rows; the "maths" rows leave them out.
@@ -160,9 +160,10 @@ def merged_table(paths: list[str], out: str | None) -> int:
         statuses |= {k: v for k, v in doc["statuses"].items() if v != "not checked" or k not in statuses}
     equivalent = load_equivalent()
     text, summary = table(statuses, equivalent)
-    print(f"mutation score ({'; '.join(d['rev'] for d in docs)})\n{text}")
+    revs = [r for d in docs for r in (d["rev"] if isinstance(d["rev"], list) else [d["rev"]])]  # merges nest
+    print(f"mutation score ({'; '.join(map(str, revs))})\n{text}")
     if out:
-        doc = {"rev": [d["rev"] for d in docs], "runs": [{k: d.get(k) for k in ("modules_mutated", "tests", "wall_s")}
+        doc = {"rev": revs, "runs": [{k: d.get(k) for k in ("modules_mutated", "tests", "wall_s")}
                for d in docs], "modules": summary, "statuses": statuses,
                "equivalent": {k: v for k, v in equivalent.items() if k in statuses}}  # fmt: skip
         Path(out).write_text(json.dumps(doc, indent=0, sort_keys=True, ensure_ascii=False) + "\n")

@@ -120,6 +120,9 @@ def seeded(key: str):
 
 
 def _g(x) -> float | None:
+    """A number for JSON at 6 significant digits; None for a missing or non-finite one."""
+    if x is None:
+        return None
     x = float(x)
     return None if not math.isfinite(x) else float(f"{x:.6g}")
 
