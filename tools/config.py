@@ -45,9 +45,10 @@ SIMS = ("pybullet", "kinematic")
 ALGOS = ("td3", "shac")
 PRESET_NAMES = ("track", "quick", "paper")
 DEFAULT_PRESET = "track"  # what `train` trains when no --preset is given
-# a SHAC window's graph holds every step of every env; 32,768 transitions is 17× the largest window
-# any recipe here uses (h 32 × E 60) and bounds the graph before the run starts (issue 30)
-MAX_SHAC_WINDOW = 32_768
+# a SHAC window's graph holds every step of every env: GT's whole run peaks at 3.9 GiB resident with
+# h·E = 16,384 (h 256 × E 64) and 7.7 GiB with 32,768 (AMD EPYC, 2026-12-20). 16,384 is 8.5× the
+# largest window any recipe here uses (h 32 × E 60) and bounds memory before the run starts (issue 30)
+MAX_SHAC_WINDOW = 16_384
 DEVICE = re.compile(r"cpu|cuda(:\d+)?")
 RUN_RANGES = {
     "seed": Range(0, 2**63 - 1),  # numpy's SeedSequence takes no negative seeds
