@@ -30,7 +30,7 @@ import numpy as np
 
 from structprior.errors import StructPriorError, printable
 from structprior.files import atomic_write_text
-from tools.common import check_reps, read_jsonl, run_cli
+from tools.common import check_reps, read_json, read_jsonl, run_cli
 
 SCHEMA = "structprior.study_aggregate"
 VERSION = 1
@@ -70,25 +70,18 @@ def _rows(path: Path) -> list[dict]:
         return []
 
 
-def _json(path: Path):
-    try:
-        return json.loads(path.read_text()) if path.is_file() else None
-    except (OSError, ValueError, RecursionError):
-        return None
-
-
 def load_study(study_dir: Path) -> dict:
     """{"grid", "trials": [{name, robot, task, algo, actor, seed, final, curve, ref, eval}], "missing"}."""
     from tools.study import STUDY_FILE, read_eval, read_study_file, trial_dir
 
     grid = read_study_file(study_dir)
-    doc = _json(study_dir / STUDY_FILE)
+    doc = read_json(study_dir / STUDY_FILE)
     if grid is None or not isinstance(doc, dict) or not isinstance(doc.get("trials"), list):
         raise StructPriorError(f"{study_dir} holds no study ({STUDY_FILE}); run `study {study_dir} ...` first")
     trials, missing = [], []
     for name in doc["trials"]:
         run = trial_dir(study_dir, name)
-        ev, cfg = read_eval(run), _json(run / "config.json")
+        ev, cfg = read_eval(run), read_json(run / "config.json")
         rows = _rows(run / "metrics.jsonl")
         if ev is None or ev.get("trial") != name or not rows or rows[-1]["step"] != ev.get("step") or cfg is None:
             missing.append(name)
@@ -101,7 +94,7 @@ def load_study(study_dir: Path) -> dict:
         trials.append({
             "name": name, "robot": ev["robot"], "task": ev["task"], "algo": algo, "actor": ev["actor"],
             "seed": ev["seed"], "step": ev["step"], "final": rows[-1], "curve": rows,
-            "ref": _json(run / "reference.json") or {}, "eval": ev,
+            "ref": read_json(run / "reference.json") or {}, "eval": ev,
         })  # fmt: skip
     return {"grid": grid, "trials": trials, "missing": missing}
 

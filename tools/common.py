@@ -178,6 +178,18 @@ def check_reps(reps: int) -> int:
     return reps
 
 
+def read_json(path: Path, limit: int = 10 * 2**20):
+    """A small JSON file of a run or study (config, reference, evaluation), or None when it is missing,
+    not a regular file (a pipe would block the read), over ``limit`` bytes or not JSON: such files are
+    untrusted, and each caller either makes them again or refuses in its own words."""
+    try:
+        if not path.is_file() or path.stat().st_size > limit:
+            return None
+        return json.loads(path.read_text())
+    except (OSError, ValueError, RecursionError):
+        return None
+
+
 def read_jsonl(path: Path, numeric: bool = False) -> tuple[list[dict], int]:
     """The rows of a run log (JSON objects with an integer ``step``; with ``numeric``, every other
     value a real number or null, as in metrics.jsonl) and how many lines were not rows: a kill

@@ -8,7 +8,6 @@ DLS reference of each run as a dashed line.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from math import nan
 from pathlib import Path
@@ -19,22 +18,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from structprior.errors import StructPriorError, printable  # noqa: E402
-from tools.common import read_jsonl, run_cli  # noqa: E402
+from tools.common import read_json, read_jsonl, run_cli  # noqa: E402
 
 PANELS = (("success", "success rate"), ("rmse", "tracking RMSE (m)"), ("return", "episode return"))
-
-
-def _json_file(path: Path, default=None):
-    """A small JSON file of a run (untrusted: a hand-edited or torn file is one line, not a traceback)."""
-    if not path.exists():
-        return default
-    try:
-        if not path.is_file() or path.stat().st_size > 10 * 2**20:
-            raise ValueError("not a small regular file")
-        return json.loads(path.read_text())
-    except (OSError, ValueError, RecursionError) as exc:
-        raise StructPriorError(f"cannot read {path} ({printable(str(exc), 120)}); give run directories made by "
-                               "`train`") from None  # fmt: skip
 
 
 def load_run(run: Path) -> tuple[str, list[dict], dict]:
@@ -42,10 +28,11 @@ def load_run(run: Path) -> tuple[str, list[dict], dict]:
     if not metrics.is_file():
         raise StructPriorError(f"{run} has no metrics.jsonl; give run directories made by `train`")
     rows = read_jsonl(metrics, numeric=True)[0]  # torn or edited lines are left out
-    cfg, ref = _json_file(run / "config.json"), _json_file(run / "reference.json", {})
-    if not isinstance(cfg, dict) or not isinstance(ref, dict):
-        raise StructPriorError(f"{run}: config.json or reference.json is not a JSON object; give run directories "
+    cfg, ref = read_json(run / "config.json"), read_json(run / "reference.json")
+    if not isinstance(cfg, dict):
+        raise StructPriorError(f"{run}: its config.json is missing or not a JSON object; give run directories "
                                "made by `train`")  # fmt: skip
+    ref = ref if isinstance(ref, dict) else {}  # no DLS line without a readable reference
     label = f"{cfg.get('actor', '?')} ({cfg.get('sim', 'pybullet')}, seed {cfg.get('seed', '?')})"
     return printable(label, 80), rows, ref
 

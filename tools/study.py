@@ -46,7 +46,7 @@ from pathlib import Path
 import robots
 from structprior.errors import StructPriorError, printable
 from structprior.files import atomic_write_text
-from tools.common import check_reps, run_cli
+from tools.common import check_reps, read_json, run_cli
 
 # torch, the actors and the task (agents, envs, tools.config) are imported where needed, so a Ray
 # worker that only waits on its trial's child process stays small
@@ -323,11 +323,7 @@ def plan(study_dir: Path, grid: StudyGrid) -> list[Trial]:
 
 def read_eval(run_dir: Path) -> dict | None:
     """``study_eval.json`` of a run, or None when missing or unreadable (it is made again then)."""
-    path = Path(run_dir) / EVAL_NAME
-    try:
-        d = json.loads(path.read_text()) if path.is_file() else None
-    except (OSError, ValueError, RecursionError):
-        return None
+    d = read_json(Path(run_dir) / EVAL_NAME)
     ok = isinstance(d, dict) and d.get("schema") == EVAL_SCHEMA and d.get("version") == EVAL_VERSION
     return d if ok and isinstance(d.get("final"), dict) else None
 
@@ -707,10 +703,7 @@ def _write_timing(study_dir: Path, timing: dict) -> None:
     """timing.json: wall-clock and CPU of this session (kept apart from the aggregates, which are
     deterministic); sessions accumulate under ``sessions``."""
     path = study_dir / "timing.json"
-    try:
-        old = json.loads(path.read_text()) if path.is_file() else {}
-    except (OSError, ValueError, RecursionError):
-        old = {}
+    old = read_json(path)
     sessions = old.get("sessions", []) if isinstance(old, dict) else []
     atomic_write_text(path, json.dumps({"sessions": [*sessions, timing]}, indent=1))
 

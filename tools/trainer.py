@@ -65,7 +65,7 @@ from structprior.prior import StructuralPrior
 from structprior.torch_kinematics import TorchArm
 from structprior.universal import RobotTable
 from tools.checkpoint import CHECKPOINT_NAME, check_like, first_line, non_finite, save_checkpoint
-from tools.common import read_jsonl, resolve_robots, spec_chain_and_prior
+from tools.common import read_json, read_jsonl, resolve_robots, spec_chain_and_prior
 from tools.config import RunConfig, robot_names
 
 TRAIN_SEED_OFFSET = 2**32  # training resets never use the held-out seeds (10⁶ + i)
@@ -565,11 +565,7 @@ def resolve_prior_preset(cfg: RunConfig, spec: robots.RobotSpec) -> str:
 
 def read_reference(run_dir: Path) -> dict | None:
     """reference.json of a run, or None when it is missing or unreadable (it is rewritten then)."""
-    path = run_dir / "reference.json"
-    try:  # is_file first: reading a pipe would block forever
-        ref = json.loads(path.read_text()) if path.is_file() else None
-    except (OSError, ValueError, RecursionError):
-        return None
+    ref = read_json(run_dir / "reference.json")
     return ref if isinstance(ref, dict) and isinstance(ref.get("success"), dict) else None
 
 
