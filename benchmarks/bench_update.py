@@ -11,7 +11,7 @@ matmul timed in the same process with the same thread count. A VM core's speed d
 within a minute (neighbours on the host), so the peak is timed again right before each timing of
 the actor update, and "% peak" is the median over the ``repeats`` rounds of (update GFLOP/s) /
 (that round's peak GFLOP/s): a ratio measured side by side. Like ``train``, the benchmark first
-lets malloc keep freed memory (``tools.train.keep_freed_memory``; ``--default-malloc`` to compare).
+lets malloc keep freed memory (``tools.common.keep_freed_memory``; ``--default-malloc`` to compare).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from agents import TD3, NetConfig, TD3Config, TwinCritic, make_actor
 from agents.actors import ACTORS
 from envs.task import TaskConfig, observation_layout
 from structprior import build_prior, extract_chain
-from tools.train import keep_freed_memory
+from tools.common import keep_freed_memory
 
 
 def timed(fn, iters: int, repeats: int, device: str) -> float:
@@ -85,7 +85,7 @@ def main() -> None:
     ap.add_argument("--actors", nargs="+", default=list(ACTORS), choices=list(ACTORS))
     ap.add_argument("--compile", action="store_true", help="also time torch.compile'd networks (side by side)")
     ap.add_argument("--default-malloc", action="store_true",
-                    help="leave glibc's malloc as it is (train keeps freed memory: tools.train.keep_freed_memory)")
+                    help="leave glibc's malloc as it is (train keeps freed memory: tools.common.keep_freed_memory)")
     ap.add_argument("--record", action="store_true", help="also write the table into RESULTS.md")
     args = ap.parse_args()
     block = "bench_update_compile" if args.compile else "bench_update"

@@ -11,8 +11,9 @@ from conftest import one_line_error
 from agents.shac import SHACConfig
 from envs.task import make_task
 from tools.config import DEFAULT_PRESET, PRESETS, SHAC_ON_TD3
-from tools.train import default_out, new_config, parser
+from tools.run_dir import default_out
 from tools.train import main as train_main
+from tools.train import new_config, parser
 
 
 def config(*argv: str):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import json
 import os
 import sys
@@ -239,3 +240,19 @@ def resolve_robots(arg: str, flag: str = "--robot", **overrides) -> list[robots.
         raise StructPriorError(f"{flag} '{printable(str(arg), 200)}' names two robots of the same name; "
                                "give distinct arms")  # fmt: skip
     return specs
+
+
+def keep_freed_memory(limit: int = 1 << 30) -> bool:
+    """Ask glibc's malloc to keep freed memory for reuse (up to ``limit`` bytes) instead of handing
+    each large block back to the kernel. A training step allocates and frees the same few-MB tensors
+    every update; returned to the kernel, each comes back as fresh pages that fault and are zeroed
+    again (huge pages where transparent huge pages are on). On GT's actor update at batch 128 one
+    alternation read 49 → 53-54 % of the matmul peak, a second A/B no clear change
+    (benchmarks/bench_update.py --default-malloc, RESULTS.md bench_update). The same as
+    MALLOC_MMAP_THRESHOLD_/MALLOC_TRIM_THRESHOLD_ in the environment; a no-op (False) off glibc."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_mmap_threshold = -1, -3  # glibc's malloc.h
+        return bool(libc.mallopt(m_mmap_threshold, limit)) and bool(libc.mallopt(m_trim_threshold, limit))
+    except (OSError, AttributeError):
+        return False

@@ -30,6 +30,7 @@ resolved value.
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -230,6 +231,21 @@ def split_overrides(overrides: dict) -> tuple[dict, dict[str, dict], dict]:
                 )
             sections[owners[0]][key] = value
     return run, sections, robot
+
+
+def parse_sets(items: list[str]) -> dict:
+    """``--set actor_lr=1e-3 --set task.w_goal=0.5 --set robot.home=[...]``: any config field, JSON-typed
+    (a value that is not JSON stays a string; the config's own checks then name what it must be)."""
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise StructPriorError(f"--set takes KEY=VALUE, got '{item}'")
+        try:
+            out[key.strip()] = json.loads(value)
+        except (json.JSONDecodeError, RecursionError):
+            out[key.strip()] = value
+    return out
 
 
 def preset(name: str, task_variant: str | None = None, **overrides) -> RunConfig:

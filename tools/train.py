@@ -25,11 +25,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import ctypes
 import json
 import os
 import signal
-import stat
 import sys
 import time
 from dataclasses import replace
@@ -37,21 +35,18 @@ from pathlib import Path
 
 import torch
 
-import robots
 from agents.actors import ACTORS, AGNOSTIC_ACTORS
-from envs.task import TASKS, observation_layout
+from envs.task import TASKS
 from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
 from tools.checkpoint import (
     CHECKPOINT_NAME,
     LOCK_NAME,
-    first_line,
-    is_leftover,
     load_checkpoint,
     remove_leftovers,
     run_lock,
 )
-from tools.common import run_cli, set_threads
+from tools.common import keep_freed_memory, run_cli, set_threads
 from tools.config import (
     ALGOS,
     DEFAULT_PRESET,
@@ -59,9 +54,18 @@ from tools.config import (
     SHAC_ON_TD3,
     SIMS,
     RunConfig,
+    parse_sets,
     preset,
     robot_names,
     split_overrides,
+)
+from tools.run_dir import (
+    check_init_source,
+    claim_new_run,
+    default_out,
+    init_source,
+    make_out_dir,
+    read_run_config,
 )
 from tools.trainer import (
     Trainer,
@@ -73,8 +77,6 @@ from tools.trainer import (
     truncate_jsonl,
 )
 
-# what `train` writes into a run directory (one holding only these may be reused: claim_new_run)
-RUN_FILES = ("config.json", "prior.json", "reference.json", "metrics.jsonl", "episodes.jsonl", "evaluation.json")
 LOGS = ("metrics.jsonl", "episodes.jsonl")
 # options that make a run's config; --resume takes its config from config.json instead
 CONFIG_FLAGS = ("preset", "task", "seed", "out", "sim", "num_envs", "updates_per_step", "warmup", "batch_size",
@@ -108,37 +110,6 @@ def install_signal_handlers(trainer: Trainer) -> dict:
         )
 
     return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-
-
-def keep_freed_memory(limit: int = 1 << 30) -> bool:
-    """Ask glibc's malloc to keep freed memory for reuse (up to ``limit`` bytes) instead of handing
-    each large block back to the kernel. A training step allocates and frees the same few-MB tensors
-    every update; returned to the kernel, each comes back as fresh pages that fault and are zeroed
-    again (huge pages where transparent huge pages are on). On GT's actor update at batch 128 one
-    alternation read 49 → 53-54 % of the matmul peak, a second A/B no clear change
-    (benchmarks/bench_update.py --default-malloc, RESULTS.md bench_update). The same as
-    MALLOC_MMAP_THRESHOLD_/MALLOC_TRIM_THRESHOLD_ in the environment; a no-op (False) off glibc."""
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        m_trim_threshold, m_mmap_threshold = -1, -3  # glibc's malloc.h
-        return bool(libc.mallopt(m_mmap_threshold, limit)) and bool(libc.mallopt(m_trim_threshold, limit))
-    except (OSError, AttributeError):
-        return False
-
-
-def parse_sets(items: list[str]) -> dict:
-    """``--set actor_lr=1e-3 --set task.w_goal=0.5 --set robot.home=[...]``: any config field, JSON-typed
-    (a value that is not JSON stays a string; the config's own checks then name what it must be)."""
-    out = {}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise StructPriorError(f"--set takes KEY=VALUE, got '{item}'")
-        try:
-            out[key.strip()] = json.loads(value)
-        except (json.JSONDecodeError, RecursionError):
-            out[key.strip()] = value
-    return out
 
 
 # --- a new run: config first, then the directory ------------------------------------------------------
@@ -199,123 +170,6 @@ def new_config(args) -> RunConfig:
     return cfg
 
 
-# --- --init-from: another run's actor as the start ----------------------------------------------------
-def init_source(args) -> tuple[RunConfig, dict]:
-    """(config, checkpoint) of the run ``--init-from`` names, both checked; its actor and robot
-    become this run's unless --actor/--robot are given."""
-    src = Path(args.init_from)
-    if src.name == CHECKPOINT_NAME and src.is_file() and not src.is_symlink():  # RUN/checkpoint.pt: the run
-        src = src.parent
-        args.init_from = str(src)
-    if not os.path.lexists(src / "config.json") or not os.path.lexists(src / CHECKPOINT_NAME):
-        raise StructPriorError(f"--init-from {src} is not a trained run (it needs config.json and {CHECKPOINT_NAME})")
-    if not (src / "config.json").is_file():  # a pipe would block the read forever
-        raise StructPriorError(f"--init-from {src}: its config.json is not a regular file")
-    src_cfg = read_run_config(src)
-    ck = load_checkpoint(src, robot=src_cfg.robot, actor=src_cfg.actor)
-    if not isinstance(ck.get("agent"), dict) or not isinstance(ck["agent"].get("actor"), dict):
-        raise StructPriorError(f"{src / CHECKPOINT_NAME} holds no actor")
-    args.robot = args.robot or src_cfg.robot
-    args.actor = args.actor or src_cfg.actor
-    return src_cfg, ck
-
-
-def check_init_source(src: str, src_cfg: RunConfig, ck: dict, cfg: RunConfig) -> dict:
-    """Refuse a source whose actor could not be this run's (one line naming the difference);
-    return the ``init_from`` record of config.json."""
-    same = {"actor": (src_cfg.actor, cfg.actor), "networks (net.*)": (src_cfg.net, cfg.net)}
-    if cfg.actor not in AGNOSTIC_ACTORS:  # a robot-agnostic actor may start a run on other arms
-        n = len(cfg.robot_spec["home"])
-        same |= {
-            "robot": (src_cfg.robot_spec, cfg.robot_spec),
-            "prior": (src_cfg.prior, cfg.prior),
-            "observation layout (task variant)": (
-                observation_layout(src_cfg.task, n).to_dict(),
-                observation_layout(cfg.task, n).to_dict(),
-            ),
-        }
-    for what, (a, b) in same.items():
-        if a != b:
-            shown = f" ('{a}', not '{b}')" if isinstance(a, str) else ""
-            raise StructPriorError(f"--init-from {src}: its {what} differs from this run's{shown}; "
-                                   "an actor starts only a run of the same actor, robot, prior, networks and task layout")  # fmt: skip
-    record = {"run": str(src), "step": ck["step"], "sha256": ck["digest"]["sha256"]}
-    # SHAC from SHAC also starts the value critic there: a fresh V(s) bootstraps every window's
-    # actor gradient with noise until it is fitted, and the fine-tune's first windows undo what the
-    # actor knew (UR3 from the 15-arm policy fell from 0.8 to 0.0 success before it recovered)
-    if cfg.algo == src_cfg.algo == "shac" and cfg.shac.critic_hidden == src_cfg.shac.critic_hidden:
-        record["critic"] = True
-    return record
-
-
-def default_out(cfg: RunConfig) -> Path:
-    """runs/ROBOT_ACTOR_PRESET[_TASK]_seedS, TASK where the task is not the preset's own."""
-    task = "" if cfg.task.variant == PRESETS[cfg.preset].task.variant else f"_{cfg.task.variant}"
-    specs = cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec]
-    names = "+".join(s["name"] for s in specs)
-    return Path(f"runs/{names}_{cfg.actor}_{cfg.preset}{task}_seed{cfg.seed}")
-
-
-def _kind(mode: int) -> str:
-    for test, name in ((stat.S_ISREG, "a regular file"), (stat.S_ISCHR, "a device"), (stat.S_ISBLK, "a device"),
-                       (stat.S_ISFIFO, "a named pipe"), (stat.S_ISSOCK, "a socket")):  # fmt: skip
-        if test(mode):
-            return name
-    return "not a directory"
-
-
-def make_out_dir(run_dir: Path) -> None:
-    """Create ``--out`` (a directory), or say in one line why it cannot be one."""
-    for parent in reversed(run_dir.absolute().parents):  # a file on the way: name it, not ENOTDIR
-        if parent.exists() and not parent.is_dir():
-            raise StructPriorError(f"--out {run_dir} lies under {parent}, which is a file, not a folder")
-    try:
-        st = os.stat(run_dir)
-    except FileNotFoundError:
-        st = None
-        if os.path.islink(run_dir):
-            raise StructPriorError(f"--out {run_dir} is a symlink to nothing; give a directory path") from None
-    except OSError as exc:
-        raise StructPriorError(f"--out {run_dir}: cannot use it ({exc.strerror}); give a directory path") from None
-    if st is not None and not stat.S_ISDIR(st.st_mode):
-        raise StructPriorError(f"--out {run_dir} is {_kind(st.st_mode)}; a run directory is a folder: pick another")
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise StructPriorError(f"cannot create run directory {run_dir}: {exc.strerror}; pick another --out") from None
-
-
-def claim_new_run(run_dir: Path) -> None:
-    """Under the lock: an empty directory, or one a run left before its first checkpoint (nothing
-    in it is worth keeping: the same command writes it all again), becomes the new run's."""
-    entries = sorted(os.listdir(run_dir))
-    if CHECKPOINT_NAME in entries:
-        raise StructPriorError(
-            f"run directory {run_dir} holds a checkpoint; continue it with --resume {run_dir}, or pick another --out"
-        )
-
-    def ours(name: str) -> bool:
-        p = run_dir / name
-        return (
-            name == LOCK_NAME
-            or is_leftover(name)
-            or ((name in RUN_FILES or name.endswith(".rrd")) and p.is_file() and not p.is_symlink())
-        )
-
-    foreign = [e for e in entries if not ours(e)]
-    if foreign and foreign[0] in RUN_FILES:
-        raise StructPriorError(f"{run_dir / foreign[0]} is not a regular file; remove it or pick another --out")
-    if foreign:
-        more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
-        raise StructPriorError(f"{run_dir} holds '{foreign[0]}'{more}, which `train` did not write; pick another --out")
-    stale = [e for e in entries if e in RUN_FILES or e.endswith(".rrd")]
-    if stale:
-        print(f"train: note: {run_dir} has no checkpoint (its run stopped before one); starting it afresh",
-              file=sys.stderr)  # fmt: skip
-        for name in stale:
-            (run_dir / name).unlink()
-
-
 # --- resuming: config.json and the checkpoint, checked before anything is written ----------------------
 def check_resume_flags(args) -> None:
     given = [f"--{f.replace('_', '-')}" for f in CONFIG_FLAGS if getattr(args, f) not in (None, False)]
@@ -324,26 +178,6 @@ def check_resume_flags(args) -> None:
             f"--resume continues {args.resume} with its config.json, which {given[0]} cannot change "
             "(only --steps can); start a new run with --out for other settings"
         )
-
-
-def read_run_config(run_dir: Path) -> RunConfig:
-    """A run's config.json, checked like any config (a hand-edited file is untrusted input)."""
-    path = run_dir / "config.json"
-    try:
-        if path.stat().st_size > 10 * 2**20:
-            raise StructPriorError(f"{path} is over 10 MiB: not a run config")
-        cfg = RunConfig.from_dict(json.loads(path.read_text()))
-        if cfg.robot_spec is None or cfg.prior == "auto":
-            raise StructPriorError("robot_spec or prior is not resolved")
-        for spec in cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec]:
-            robots.RobotSpec.from_dict(spec)
-    except OSError as exc:
-        raise StructPriorError(f"cannot read {path}: {exc.strerror}") from None
-    except (ValueError, KeyError, TypeError, RecursionError) as exc:
-        raise StructPriorError(
-            f"{path} is not a valid run config ({first_line(exc)}); fix it, or start a new run with --out"
-        ) from None
-    return cfg
 
 
 def resumed_run(args, run_dir: Path) -> tuple[RunConfig, dict | None]:
