@@ -197,3 +197,41 @@ def test_stability_start_is_off_the_reference():
         assert m["recovery_step"] > 0 and m["final_error"] < 0.005 and m["stability_success"] == 1.0
     finally:
         env.close()
+
+
+def test_a_study_killed_with_sigkill_leaves_no_ray_process_behind(tmp_path):
+    """kill -9 of a study: its Ray (daemons, agents, workers) is gone within seconds, not the minute
+    Ray's agents wait on their own (tools.reaper), and the trials' train processes stop by
+    themselves with a checkpoint (PR_SET_PDEATHSIG)."""
+    from tools.reaper import ray_of_group
+
+    study = tmp_path / "s"
+    argv = [a if a != "300" else "200000" for a in TINY]  # trials that outlive the kill
+    p = subprocess.Popen([sys.executable, "-m", "tools.study", str(study), *argv], cwd=ROOT, env=ENV,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
+    logs = study / "trials"
+    try:
+        t0 = time.monotonic()  # wait until a trial has saved a checkpoint: Ray, workers and train all run
+        while not list(logs.glob("*/checkpoint.pt")) and time.monotonic() - t0 < 120:
+            time.sleep(0.5)
+        assert list(logs.glob("*/checkpoint.pt")), "no trial started within 120 s"
+        assert ray_of_group(p.pid), "the study's Ray runs in its process group"
+    finally:
+        p.kill()
+        p.wait()
+    t0 = time.monotonic()
+    while (ray_of_group(p.pid) or _trainers(study)) and time.monotonic() - t0 < 20:
+        time.sleep(0.5)
+    assert not ray_of_group(p.pid), "Ray processes outlived the study by 20 s"
+    assert not _trainers(study), "a trial's train process outlived the study by 20 s"
+
+
+def _trainers(study: Path) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and str(study).encode() in (d / "cmdline").read_bytes():
+                out.append(int(d.name))
+        except OSError:
+            pass
+    return out

@@ -46,6 +46,7 @@ from pathlib import Path
 import robots
 from structprior.errors import StructPriorError, printable
 from structprior.files import atomic_write_text
+from tools import reaper
 from tools.common import check_reps, read_json, run_cli
 
 # torch, the actors and the task (agents, envs, tools.config) are imported where needed, so a Ray
@@ -401,6 +402,9 @@ def write_study_file(study_dir: Path, grid: StudyGrid, trials: list[Trial]) -> N
 
 
 # --- one trial, inside a Ray worker -----------------------------------------------------------------
+PARENT_PID_ENV = "STRUCTPRIOR_STUDY_PARENT"
+
+
 def _child_cmd(module: str, args: list[str]) -> list[str]:
     return [sys.executable, "-m", "tools.study", "--child", module, *args]
 
@@ -408,7 +412,9 @@ def _child_cmd(module: str, args: list[str]) -> list[str]:
 def _child_main(argv: list[str]) -> int:
     """``python -m tools.study --child MODULE ARGS``: run MODULE as __main__, dying with the parent
     (PR_SET_PDEATHSIG → SIGTERM, which ``train`` answers with a checkpoint and a clean stop)."""
-    parent = os.getppid()
+    # the parent's PID as the parent saw it: read here, after the interpreter started, it would
+    # already be init's when the parent died during start-up, and that child would then run on alone
+    parent = int(os.environ.get(PARENT_PID_ENV) or os.getppid())
     with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG (Linux)
     if os.getppid() != parent:  # the parent died before the line above
@@ -454,6 +460,7 @@ def _last_error(log: Path) -> str:
 def _run_child(cmd: list[str], log_fh, env: dict, stop: Path, session: str) -> int:
     import subprocess
 
+    env = env | {PARENT_PID_ENV: str(os.getpid())}
     proc = subprocess.Popen(cmd, cwd=str(ROOT), env=env, stdout=log_fh, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
     asked = None
@@ -553,6 +560,8 @@ def ray_session(address: str | None, workers: int, cpus_per_trial: float, gpus_p
 
     t0 = time.perf_counter()
     owned = not ray.is_initialized()
+    # a local Ray's agents outlive a SIGKILL of this process by a minute: a watcher ends them at once
+    watcher = reaper.watch() if owned and not address else None
     if owned:
         kw = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.ERROR}
         try:
@@ -564,6 +573,8 @@ def ray_session(address: str | None, workers: int, cpus_per_trial: float, gpus_p
                 ray.init(address="local", num_cpus=max(1, math.ceil(workers * cpus_per_trial)),
                          num_gpus=None if gpus_per_trial else 0, object_store_memory=80 * 2**20, **kw)  # fmt: skip
         except Exception as exc:  # ConnectionError, RuntimeError, ValueError …: one line
+            if watcher is not None:
+                reaper.release(watcher)
             first = printable(str(exc).splitlines()[0] if str(exc) else type(exc).__name__, 300)
             if address:  # Ray's own words (e.g. "Token authentication") rarely say the address is wrong
                 raise StructPriorError(f"cannot connect to a Ray cluster at {printable(address, 80)} ({first}); "
@@ -575,6 +586,8 @@ def ray_session(address: str | None, workers: int, cpus_per_trial: float, gpus_p
     finally:
         if owned:
             ray.shutdown()
+        if watcher is not None:
+            reaper.release(watcher)
 
 
 def _proc_cpu_rss(pids: list[int]) -> tuple[float, int, int]:
