@@ -1,6 +1,8 @@
-"""Agents: the four actors (method §4), twin critics, a tensor replay buffer, TD3 (method §5) and
-the policy wrapper that evaluates a trained actor. Independent of ``envs``: actors are built from
-a prior and an observation layout, whatever env declared it."""
+"""Agents: the four actors (method §4), twin critics, a tensor replay buffer, TD3 (method §5), SHAC
+(§9), the learners that drive them (``agents.learner``) under one training loop with callbacks
+(``agents.loop``), the checkpoint format, and the policy wrapper that evaluates a trained actor.
+Independent of ``envs``: actors are built from a prior and an observation layout, whatever env
+declared it, and the loop takes any Gymnasium vector env."""
 
 from agents.actors import (
     ACTORS,

@@ -122,7 +122,6 @@ class NetConfig:
 class TD3Config:
     """Table 2 (method §5)."""
 
-    total_steps: int = 500_000  # environment transitions of the run (TD3 and SHAC alike)
     warmup_steps: int = 25_000  # uniform-random actions before the first update
     batch_size: int = 512  # transitions per update
     buffer_size: int = 500_000  # replay buffer capacity, transitions
@@ -148,7 +147,6 @@ class TD3Config:
 
 
 TD3_RANGES = {
-    "total_steps": Range(1, 10**12),
     "warmup_steps": Range(0, 10**12),
     "batch_size": Range(1, 2**20),
     "buffer_size": Range(1, 10**9),

@@ -60,7 +60,7 @@ def run(actor: str, steps: int, rerun: bool) -> tuple[float, float, int]:
     )
     with tempfile.TemporaryDirectory() as d:
         TimedRecorder.spent = 0.0
-        trainer = build_trainer(cfg, Path(d), TimedRecorder(Path(d), cfg) if rerun else None)
+        trainer = build_trainer(cfg, Path(d), [TimedRecorder(Path(d), cfg)] if rerun else [])
         t0 = time.perf_counter()
         trainer.train()
         trainer.close()

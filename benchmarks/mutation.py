@@ -44,7 +44,7 @@ MODULES = [
     "agents/shac.py",  # §9 SHAC
     "agents/attention.py",  # §4 biased attention
     "tools/aggregate.py",  # §10 rliable aggregates
-    "tools/checkpoint.py",  # checkpoint digest and refusals
+    "agents/checkpoint.py",  # checkpoint digest and refusals
 ]
 # fast unit tests (seconds each); a file missing at --rev is left out
 TESTS = [

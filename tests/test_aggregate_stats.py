@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from tools import aggregate as A
+from tools import aggregate_report as R
 
 REPS = 100  # bootstrap draws: enough for the interval checks here, and cheap (mutation runs repeat these tests)
 
@@ -158,7 +159,7 @@ def test_aggregate_and_tables_print_the_planted_numbers(group):
     grid = SimpleNamespace(tasks=("tracking",), algos=("td3",), actors=("gt", "mlp"), to_dict=lambda: {"grid": 1})
     agg = A.aggregate({"grid": grid, "trials": trials, "missing": ["iiwa_tracking_td3_gt_seed9"]}, reps=REPS)
     assert len(agg["groups"]) == 1 and agg["trials"]["missing"] == ["iiwa_tracking_td3_gt_seed9"]
-    text = A.tables(agg)
+    text = R.tables(agg)
     rows = {line.split(" | ")[0]: line for line in text.splitlines() if line.startswith("| ")}
     assert rows["| RMSE (mm)"].split(" | ")[1].startswith("0.69 [")  # P(GT > mlp) = 11/16 on RMSE
     assert rows["| return"].split(" | ")[2].startswith("0.25 [")  # P(GT > DLS) on return
@@ -166,6 +167,6 @@ def test_aggregate_and_tables_print_the_planted_numbers(group):
     assert "IQM" in iqm_block[0]
     assert "| gt | 4 | " in text and "16.0 [" in text  # GT's RMSE IQM, 16 mm
     assert "Not finished (left out): iiwa_tracking_td3_gt_seed9" in text
-    rows_csv = A.trial_rows({"trials": trials})
+    rows_csv = R.trial_rows({"trials": trials})
     assert [r["rmse"] for r in rows_csv if r["actor"] == "gt"] == RMSE["gt"]
     assert rows_csv[0]["stab_rmse"] == pytest.approx(1.1)  # seed 0 at the top level σ = 0.1

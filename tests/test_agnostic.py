@@ -14,6 +14,7 @@ from conftest import quick_train as train_main
 
 import robots
 from agents import NetConfig, make_actor
+from agents.checkpoint import load_checkpoint
 from agents.shac import SHAC, SHACConfig
 from envs.kinematic_env import KinematicTrackingVectorEnv
 from envs.multi import MultiRobotPyBulletEnv, MultiRobotTwinEnv
@@ -25,7 +26,6 @@ from robots.procedural import random_arm_urdf, write_random_arms
 from structprior.errors import StructPriorError
 from structprior.torch_kinematics import TorchArm
 from structprior.universal import MAX_JOINTS, NODE_DIM, RobotTable, joint_descriptors, universal_layout
-from tools.checkpoint import load_checkpoint
 from tools.common import spec_chain_and_prior
 from tools.evaluate import main as evaluate_main
 

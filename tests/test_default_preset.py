@@ -26,7 +26,7 @@ def test_no_flags_is_the_track_recipe():
     assert (cfg.robot, cfg.actor, cfg.algo, cfg.sim, cfg.num_envs) == ("iiwa", "gt", "shac", "kinematic", 16)
     assert cfg.task == make_task("tracking")
     assert cfg.shac == SHACConfig(horizon=8, bootstrap_grad=0.0, critic_iterations=0, actor_lr=2e-4)
-    assert cfg.td3.total_steps == 100_000 and cfg.eval_episodes == 20 and cfg.prior == "urdf"
+    assert cfg.total_steps == 100_000 and cfg.eval_episodes == 20 and cfg.prior == "urdf"
     assert str(default_out(cfg)) == "runs/iiwa_gt_track_seed0"
 
 
@@ -42,9 +42,9 @@ def test_preset_config_equals_the_table_entry():
 def test_td3_on_the_track_preset_and_shac_on_quick():
     td3 = config("--algo", "td3")
     assert (td3.algo, td3.sim, td3.num_envs, td3.task.variant) == ("td3", "kinematic", 16, "tracking")
-    assert td3.td3.batch_size == 128 and td3.td3.total_steps == 100_000
+    assert td3.td3.batch_size == 128 and td3.total_steps == 100_000
     shac = config("--preset", "quick", "--algo", "shac")
-    assert (shac.sim, shac.num_envs, shac.td3.total_steps) == ("kinematic", 16, SHAC_ON_TD3["total_steps"])
+    assert (shac.sim, shac.num_envs, shac.total_steps) == ("kinematic", 16, SHAC_ON_TD3["total_steps"])
     assert shac.shac == SHACConfig() and shac.task.variant == "paper"
     assert str(default_out(config("--preset", "quick", "--task", "tracking"))) == "runs/iiwa_gt_quick_tracking_seed0"
     assert str(default_out(config("--task", "paper"))) == "runs/iiwa_gt_track_paper_seed0"
@@ -52,7 +52,7 @@ def test_td3_on_the_track_preset_and_shac_on_quick():
 
 def test_flags_override_the_preset():
     cfg = config("--steps", "5000", "--num-envs", "4", "--set", "shac.horizon=4", "--seed", "3")
-    assert (cfg.td3.total_steps, cfg.num_envs, cfg.shac.horizon, cfg.seed) == (5000, 4, 4, 3)
+    assert (cfg.total_steps, cfg.num_envs, cfg.shac.horizon, cfg.seed) == (5000, 4, 4, 3)
     assert cfg.shac.actor_lr == 2e-4  # the rest of the recipe stays
     pyb = config("--algo", "td3", "--sim", "pybullet")
     assert (pyb.sim, pyb.num_envs) == ("pybullet", 1)

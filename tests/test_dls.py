@@ -28,10 +28,10 @@ def test_stability_study_levels():
 
 
 def test_evaluate_dls_command(capsys):
-    from tools.evaluate import main
-
     import torch
     from conftest import one_line_error
+
+    from tools.evaluate import main
 
     before = torch.get_num_threads()
     try:

@@ -14,7 +14,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from hostile import all_cases, run_one
 
 CASES = all_cases()

@@ -7,9 +7,9 @@ from __future__ import annotations
 import pytest
 import torch
 
+from agents.checkpoint import SCHEMA, check_like, digest, load_checkpoint, non_finite, save_checkpoint
 from envs.kinematic_env import KinematicTrackingVectorEnv
 from structprior.errors import StructPriorError
-from tools.checkpoint import SCHEMA, check_like, digest, load_checkpoint, non_finite, save_checkpoint
 
 
 def payload(**extra) -> dict:

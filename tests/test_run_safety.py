@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 import torch
 
+from agents.checkpoint import LOCK_NAME, digest, load_checkpoint, non_finite, run_lock, save_checkpoint
 from agents.config import NetConfig, TD3Config
 from structprior.errors import StructPriorError
-from tools.checkpoint import LOCK_NAME, digest, load_checkpoint, non_finite, run_lock, save_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,7 +43,7 @@ def test_non_finite_names_the_tensor():
 
 
 def test_configs_coerce_integral_floats_and_refuse_bools():
-    assert TD3Config(total_steps=1e5).total_steps == 100000 and type(TD3Config(gamma=1).gamma) is float
+    assert TD3Config(warmup_steps=1e5).warmup_steps == 100000 and type(TD3Config(gamma=1).gamma) is float
     with pytest.raises(StructPriorError, match="td3.batch_size must be an integer"):
         TD3Config(batch_size=True)
     with pytest.raises(StructPriorError, match="net.mlp_hidden must be ≥ 1 and ≤ 8192"):
@@ -60,7 +60,7 @@ def test_lock_refuses_a_second_holder_and_is_released(tmp_path):
 
 
 def test_lock_of_a_killed_process_is_free(tmp_path):
-    code = f"from tools.checkpoint import run_lock; from pathlib import Path; import time\n" \
+    code = f"from agents.checkpoint import run_lock; from pathlib import Path; import time\n" \
            f"with run_lock(Path({str(tmp_path)!r})): print('locked', flush=True); time.sleep(60)"  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     p = subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True)

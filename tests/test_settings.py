@@ -43,7 +43,7 @@ def test_train_settings_prints_every_key_with_the_presets_values(capsys):
     out = capsys.readouterr().out
     for s in settings("quick"):
         assert re.search(rf"^{re.escape(s.key)} ", out, re.M), s.key
-    assert re.search(r"^td3\.total_steps\s+60000\s", out, re.M)
+    assert re.search(r"^total_steps\s+60000\s", out, re.M)
     assert train_main(["--settings"]) == 0
     assert re.search(r"^shac\.horizon\s+8\s", capsys.readouterr().out, re.M)  # the default preset, track
 

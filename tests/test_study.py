@@ -20,8 +20,9 @@ from envs.dls import DLSController
 from envs.evaluation import run_episode
 from envs.task import make_task
 from structprior.errors import StructPriorError
-from tools.study import StudyGrid, grid_from_args, parser, plan
+from tools.study import grid_from_args, parser
 from tools.study import main as study_main
+from tools.study_plan import StudyGrid, plan
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
@@ -157,7 +158,7 @@ def test_grid_from_config_file_and_flags(tmp_path):
     assert [t.name for t in trials] == ["iiwa_tracking_td3_mlp_seed1", "iiwa_tracking_td3_gt_seed1"]
     assert trials[0].total_steps == 500 and "td3.tau=0.01" in trials[0].argv
     # the grid recorded in study.json must match a re-run's
-    from tools.study import settle_grid, write_study_file
+    from tools.study_plan import settle_grid, write_study_file
 
     (tmp_path / "s").mkdir()
     write_study_file(tmp_path / "s", grid, trials)

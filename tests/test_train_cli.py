@@ -16,9 +16,9 @@ from conftest import on_quick, one_line_error
 from conftest import quick_train as train_main
 
 from agents import NetConfig, make_actor
+from agents.checkpoint import load_checkpoint
 from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
-from tools.checkpoint import load_checkpoint
 from tools.evaluate import main as evaluate_main
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -11,7 +11,7 @@ from conftest import one_line_error
 from conftest import quick_train as train_main
 from test_train_cli import final_actor, kill_and_resume
 
-from tools.checkpoint import load_checkpoint
+from agents.checkpoint import load_checkpoint
 from tools.evaluate import main as evaluate_main
 
 # h·E = 8·8 = 64 transitions per window

@@ -12,9 +12,11 @@ import pytest
 import torch
 
 from agents import ReplayBuffer
+from agents.learner import TD3Learner
+from agents.loop import TrainingLoop
 from structprior.errors import StructPriorError
 from tools.config import preset
-from tools.trainer import Trainer
+from tools.trainer import evaluation_row
 
 N, D = 2, 5
 
@@ -115,11 +117,12 @@ def make(tmp_path, E=4, horizon=10, total=200, **over):
 
     def evaluate_fn(policy):
         evals.append(policy.name)
-        return [FakeEpisode()]
+        episodes = [FakeEpisode()]
+        return evaluation_row(episodes), episodes
 
     env, agent = FakeVectorEnv(E, horizon), FakeAgent()
-    buffer = ReplayBuffer(D, N, 10_000)
-    trainer = Trainer(cfg, tmp_path, env, agent, buffer, evaluate_fn)
+    learner = TD3Learner(agent, env, ReplayBuffer(D, N, 10_000), cfg.td3, cfg.seed)
+    trainer = TrainingLoop(cfg, tmp_path, env, learner, evaluate_fn, train_seed=7)
     return trainer, env, agent, evals
 
 
@@ -133,7 +136,7 @@ def test_schedule(tmp_path):
     trainer, env, agent, evals = make(tmp_path)
     trainer.train()
     # transitions: E=4 per real vector step; episodes of 10 steps, one reset between them
-    assert trainer.step == 200 and trainer.buffer.size == 200
+    assert trainer.step == 200 and trainer.learner.buffer.size == 200
     assert env.resets == 200 // 40  # one reset per 10-step round of 4 envs
     assert agent.random == 10 and agent.explored == 40  # random until 40 transitions, then explore
     # updates per transition = updates_per_round / train_every = 1.5, after warm-up only
@@ -176,14 +179,11 @@ def test_stop_and_resume_repeats_the_uninterrupted_run(tmp_path, stop_at):
     (tmp_path / "cut").mkdir()
     cut, *_ = make(tmp_path / "cut")
 
-    class StopAt:  # a signal handler's effect: stop_requested once the run passes stop_at
-        def start(self, trainer): ...
-        def evaluation(self, *a): ...
-        def close(self): ...
+    class StopAt:  # a callback that stops the run (returns False) once it passes stop_at
         def scalars(self, step, row):
-            cut.stop_requested |= step >= stop_at
+            return step < stop_at
 
-    cut.logger = StopAt()
+    cut.callbacks.append(StopAt())
     cut.train()
     assert cut.step < 200
     ck = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)
@@ -191,7 +191,7 @@ def test_stop_and_resume_repeats_the_uninterrupted_run(tmp_path, stop_at):
     again.restore(ck)
     again.train()
     assert again.step == ref.step and torch.equal(agent.w, ref.agent.w) and agent.updates == ref.agent.updates
-    assert torch.equal(again.buffer.s[:200], ref.buffer.s[:200])
+    assert torch.equal(again.learner.buffer.s[:200], ref.learner.buffer.s[:200])
     assert np.array_equal(
         read_steps(tmp_path / "cut" / "metrics.jsonl"), read_steps(tmp_path / "ref" / "metrics.jsonl")
     )
@@ -216,7 +216,7 @@ def test_run_stops_at_exactly_the_steps_asked_for(tmp_path, monkeypatch, anytime
     saved = []
     monkeypatch.setattr(trainer, "save", lambda: saved.append((trainer.step, trainer.payload()["loop"]["mid_episode"])))
     trainer.train()
-    assert trainer.step == 202 and trainer.buffer.size == 202
+    assert trainer.step == 202 and trainer.learner.buffer.size == 202
     assert saved[-1] == (202, anytime)  # the twin may continue mid-episode; PyBullet starts new episodes
     assert read_steps(tmp_path / "metrics.jsonl")[-1] == 202
 
@@ -245,13 +245,13 @@ def test_restore_refuses_a_checkpoint_that_does_not_fit_before_loading_any(tmp_p
     again, env, agent, _ = make(tmp_path, total=200)
     with pytest.raises(StructPriorError, match=words):
         again.restore(ck)
-    assert again.step == 0 and agent.updates == 0 and again.buffer.size == 0  # nothing was loaded
+    assert again.step == 0 and agent.updates == 0 and again.learner.buffer.size == 0  # nothing was loaded
 
 
 def test_progress_line_measures_its_rate_after_the_warm_up(tmp_path, monkeypatch, capsys):
     """The log's ETA counts training steps only: warm-up steps (random actions, no updates) are
     nearly free, and a rate that included them made the ETA several times too short."""
-    import tools.trainer as trainer_module
+    import agents.loop as trainer_module
 
     clock = [0.0]
     monkeypatch.setattr(trainer_module.time, "perf_counter", lambda: clock[0])

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import json
 import os
 import sys
 import tempfile
@@ -177,44 +176,6 @@ def check_reps(reps: int) -> int:
     if not 100 <= reps <= MAX_REPS:
         raise StructPriorError(f"--reps must be between 100 and {MAX_REPS}, got {reps}")
     return reps
-
-
-def read_json(path: Path, limit: int = 10 * 2**20):
-    """A small JSON file of a run or study (config, reference, evaluation), or None when it is missing,
-    not a regular file (a pipe would block the read), over ``limit`` bytes or not JSON: such files are
-    untrusted, and each caller either makes them again or refuses in its own words."""
-    try:
-        if not path.is_file() or path.stat().st_size > limit:
-            return None
-        return json.loads(path.read_text())
-    except (OSError, ValueError, RecursionError):
-        return None
-
-
-def read_jsonl(path: Path, numeric: bool = False) -> tuple[list[dict], int]:
-    """The rows of a run log (JSON objects with an integer ``step``; with ``numeric``, every other
-    value a real number or null, as in metrics.jsonl) and how many lines were not rows: a kill
-    mid-append leaves a torn last line, and a log is not worth refusing a resume over. The one
-    reader of ``metrics.jsonl`` and ``episodes.jsonl``."""
-    if not path.exists():
-        return [], 0
-    if not path.is_file():  # a pipe would block the read forever
-        raise StructPriorError(f"{path} is not a regular file; move it away, then run again")
-    rows, bad = [], 0
-    for line in path.read_bytes().decode("utf-8", "replace").splitlines():
-        try:
-            row = json.loads(line)
-        except (ValueError, RecursionError):
-            row = None
-        if isinstance(row, dict) and type(row.get("step")) is int and (not numeric or all(map(_number, row.values()))):
-            rows.append(row)
-        else:
-            bad += line.strip() != ""
-    return rows, bad
-
-
-def _number(v) -> bool:
-    return v is None or (isinstance(v, int | float) and not isinstance(v, bool))
 
 
 def resolve_robots(arg: str, flag: str = "--robot", **overrides) -> list[robots.RobotSpec]:

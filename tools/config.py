@@ -17,9 +17,8 @@ settings. Presets (``train --preset``; each a whole RunConfig, below):
 
 Two training algorithms (``algo``): ``td3`` (method §5; PyBullet or the twin) and ``shac``
 (method §9; through the twin's gradients, so ``sim`` must be ``kinematic``). The run's length is
-``td3.total_steps`` environment transitions for either (a SHAC run ends at the first window
-boundary at or past it, h·E transitions per window); SHAC reads its own settings from ``shac.*``
-and ignores the other ``td3.*`` fields. ``init_from`` records the run whose actor a run started
+``total_steps`` environment transitions for either (a SHAC run ends at the first window boundary
+at or past it, h·E transitions per window); TD3 reads ``td3.*``, SHAC ``shac.*``. ``init_from`` records the run whose actor a run started
 from (``train --init-from``): ``{"run", "step", "sha256"}`` of that checkpoint, and ``"critic": true``
 when a SHAC run also took the source's value critic and observation statistics (SHAC from SHAC).
 
@@ -53,6 +52,7 @@ MAX_SHAC_WINDOW = 16_384
 DEVICE = re.compile(r"cpu|cuda(:\d+)?")
 RUN_RANGES = {
     "seed": Range(0, 2**63 - 1),  # numpy's SeedSequence takes no negative seeds
+    "total_steps": Range(1, 10**12),
     "num_envs": Range(1, 4096),
     "eval_every": COUNT,
     "eval_episodes": Range(1, 10_000),
@@ -90,6 +90,7 @@ class RunConfig:
     eval_every: int = 10_000  # transitions between held-out evaluations (always in PyBullet)
     eval_episodes: int = 20  # held-out targets per evaluation (reset(seed=1_000_000 + i))
     checkpoint_every: int = 10_000  # transitions between checkpoints (at the next checkpointable step)
+    total_steps: int = 500_000  # the run's length in environment transitions, any learner (SHAC: to its window's end)
     net: NetConfig = field(default_factory=NetConfig)  # network sizes (net.*)
     td3: TD3Config = field(default_factory=TD3Config)
     task: TaskConfig = field(default_factory=TaskConfig)
@@ -144,6 +145,9 @@ class RunConfig:
         missing = [k for k in ("net", "td3", "task") if not isinstance(d.get(k), dict)]
         if missing:
             raise StructPriorError(f"the {', '.join(missing)} section is missing or not a JSON object")
+        if "total_steps" in d["td3"] and "total_steps" not in d:  # runs made before the length was its own field
+            d["td3"] = dict(d["td3"])
+            d["total_steps"] = d["td3"].pop("total_steps")
         sub = {
             "net": build_dataclass(NetConfig, d.pop("net")),
             "td3": build_dataclass(TD3Config, d.pop("td3")),
@@ -160,7 +164,6 @@ class RunConfig:
 
 
 _QUICK_TD3 = TD3Config(
-    total_steps=60_000,
     warmup_steps=2_000,
     batch_size=128,
     buffer_size=200_000,
@@ -179,6 +182,7 @@ PRESETS = {
         eval_every=5_000,
         eval_episodes=10,
         checkpoint_every=5_000,
+        total_steps=60_000,
         td3=_QUICK_TD3,
     ),
     # the fastest recipe measured for tracking (RESULTS.md shac_no_value, default_train): SHAC in the
@@ -193,7 +197,8 @@ PRESETS = {
         eval_every=20_000,
         eval_episodes=20,
         checkpoint_every=20_000,
-        td3=replace(_QUICK_TD3, total_steps=100_000),
+        total_steps=100_000,
+        td3=_QUICK_TD3,
         task=make_task("tracking"),
         shac=SHACConfig(horizon=8, bootstrap_grad=0.0, critic_iterations=0, actor_lr=2e-4),
     ),
@@ -219,6 +224,9 @@ def split_overrides(overrides: dict) -> tuple[dict, dict[str, dict], dict]:
         if dot and head == "robot":
             robot[tail] = value
         elif dot and head in _SECTIONS:
+            if tail not in {f.name for f in fields(_SECTIONS[head])}:
+                moved = f"; the run's length is total_steps (--steps), not {key}" if tail == "total_steps" else ""
+                raise StructPriorError(f"unknown config field '{key}'{moved}; `train --settings` lists every key")
             sections[head][tail] = value
         elif key in run_keys:
             run[key] = value

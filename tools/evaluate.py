@@ -17,6 +17,7 @@ import torch
 
 import robots
 from agents import AGNOSTIC_ACTORS, ActorPolicy, UniversalPolicy, make_actor
+from agents.checkpoint import first_line, load_checkpoint, resolve_checkpoint
 from envs import TrackingEnv
 from envs.dls import DLSController
 from envs.evaluation import STABILITY_LEVELS, TARGET_SETS, evaluate_policy, format_table, stability_study
@@ -26,7 +27,6 @@ from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
 from structprior.torch_kinematics import TorchArm
 from structprior.universal import MAX_JOINTS, RobotTable
-from tools.checkpoint import first_line, load_checkpoint, resolve_checkpoint
 from tools.common import resolve_robots, run_cli, set_threads, spec_chain_and_prior
 from tools.config import RunConfig
 

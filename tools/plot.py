@@ -17,8 +17,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from agents.runlog import read_json, read_jsonl  # noqa: E402
 from structprior.errors import StructPriorError, printable  # noqa: E402
-from tools.common import read_json, read_jsonl, run_cli  # noqa: E402
+from tools.common import run_cli  # noqa: E402
 
 PANELS = (("success", "success rate"), ("rmse", "tracking RMSE (m)"), ("return", "episode return"))
 

@@ -12,7 +12,7 @@ dies, however it dies, the kernel closes that pipe and the watcher kills
   ``RAY_RAYLET_PID``), the raylet's PID learnt while the study ran.
 
 Trials' ``train`` processes are not among them: they stop on their own, with a checkpoint (SIGTERM
-from PR_SET_PDEATHSIG, ``tools.study._child_main``).
+from PR_SET_PDEATHSIG, ``tools.study_trial._child_main``).
 
     python -m tools.reaper PGID   (stdin: a pipe held by the study)
 """

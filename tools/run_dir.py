@@ -14,9 +14,9 @@ from pathlib import Path
 
 import robots
 from agents.actors import AGNOSTIC_ACTORS
+from agents.checkpoint import CHECKPOINT_NAME, LOCK_NAME, first_line, is_leftover, load_checkpoint
 from envs.task import observation_layout
 from structprior.errors import StructPriorError
-from tools.checkpoint import CHECKPOINT_NAME, LOCK_NAME, first_line, is_leftover, load_checkpoint
 from tools.config import PRESETS, RunConfig
 
 # what `train` writes into a run directory (one holding only these may be reused: claim_new_run)

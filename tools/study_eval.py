@@ -34,7 +34,7 @@ from envs.evaluation import STABILITY_LEVELS, run_episodes, summarize
 from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
 from tools.common import run_cli
-from tools.study import EVAL_NAME, EVAL_SCHEMA, EVAL_VERSION, read_eval  # noqa: F401
+from tools.study_plan import EVAL_NAME, EVAL_SCHEMA, EVAL_VERSION, read_eval  # noqa: F401
 
 
 def _round(x, digits: int = 6):

@@ -1,4 +1,4 @@
-"""`train`: TD3 or SHAC on the tracking task with any actor and robot — the command line of ``tools.trainer``.
+"""`train`: TD3 or SHAC on the tracking task with any actor and robot — the command line of ``agents.loop`` (wired by ``tools.trainer``).
 
 ``--algo shac`` learns through the kinematic twin's gradients (method §9; implies ``--sim kinematic``,
 16 envs, 200k steps, evaluation and checkpoint every 20k unless given). ``--init-from RUN`` starts
@@ -11,11 +11,11 @@ prior.json, reference.json (the DLS controller on the same held-out targets), me
 line per evaluation), episodes.jsonl (one line per vector step in which episodes ended),
 checkpoint.pt (with a sha256 digest) and .train.lock. Checkpoints are atomic; SIGINT/SIGTERM saves
 one at the next checkpointable step (PyBullet: when the running episodes end; a second signal stops
-at once and keeps the last one). ``--resume DIR`` continues exactly (see ``tools.trainer``).
+at once and keeps the last one). ``--resume DIR`` continues exactly (see ``agents.loop``).
 
 Every config, from flags, ``--set`` or a resumed config.json, is checked whole before the run
 directory is created or changed, and so is a checkpoint (digest, finite values, every shape).
-One `train` at a time writes a directory (``tools.checkpoint.run_lock``). A directory whose run
+One `train` at a time writes a directory (``agents.checkpoint.run_lock``). A directory whose run
 stopped before its first checkpoint is the same run not yet started: ``--out`` with it starts it
 afresh, ``--resume`` trains it from step 0 with its config.json. On resume, torn log lines a kill
 left are dropped and temp files of interrupted writes removed.
@@ -36,16 +36,18 @@ from pathlib import Path
 import torch
 
 from agents.actors import ACTORS, AGNOSTIC_ACTORS
-from envs.task import TASKS
-from structprior.errors import StructPriorError
-from structprior.files import atomic_write_text
-from tools.checkpoint import (
+from agents.checkpoint import (
     CHECKPOINT_NAME,
     LOCK_NAME,
     load_checkpoint,
     remove_leftovers,
     run_lock,
 )
+from agents.loop import TrainingLoop, read_reference
+from agents.runlog import truncate_jsonl
+from envs.task import TASKS
+from structprior.errors import StructPriorError
+from structprior.files import atomic_write_text
 from tools.common import keep_freed_memory, run_cli, set_threads
 from tools.config import (
     ALGOS,
@@ -67,15 +69,7 @@ from tools.run_dir import (
     make_out_dir,
     read_run_config,
 )
-from tools.trainer import (
-    Trainer,
-    build_trainer,
-    load_actor,
-    load_value_critic,
-    read_reference,
-    resolve_config,
-    truncate_jsonl,
-)
+from tools.trainer import build_trainer, load_actor, load_value_critic, resolve_config
 
 LOGS = ("metrics.jsonl", "episodes.jsonl")
 # options that make a run's config; --resume takes its config from config.json instead
@@ -96,7 +90,7 @@ def check_device(device: str) -> None:
         raise StructPriorError(f"device {device} asked for, but this torch sees no CUDA device; use cpu")
 
 
-def install_signal_handlers(trainer: Trainer) -> dict:
+def install_signal_handlers(trainer: TrainingLoop) -> dict:
     """SIGINT/SIGTERM: checkpoint at the next checkpointable step. Returns the handlers replaced."""
 
     def handler(signum, frame):
@@ -151,7 +145,7 @@ def new_config(args) -> RunConfig:
     over |= {key: getattr(args, flag) for flag, key in flags.items() if getattr(args, flag) is not None}
     sets = parse_sets(args.set)
     if algo == "shac":  # TD3's settings would be accepted and ignored (its flags are refused above)
-        ignored = sorted(set(split_overrides(sets)[1]["td3"]) - {"total_steps"})
+        ignored = sorted(split_overrides(sets)[1]["td3"])
         if ignored:
             raise StructPriorError(f"--set {ignored[0]} is a TD3 setting (td3.{ignored[0]}), which SHAC does not "
                                    f"read; SHAC's are shac.* (--set shac.{ignored[0]}=... where it has one)")  # fmt: skip
@@ -197,7 +191,7 @@ def resumed_run(args, run_dir: Path) -> tuple[RunConfig, dict | None]:
     if args.steps is not None:
         if args.steps < at:
             raise StructPriorError(f"{run_dir} is at step {at} already; --steps is the run's total, give at least {at}")
-        cfg = replace(cfg, td3=replace(cfg.td3, total_steps=args.steps))
+        cfg = replace(cfg, total_steps=args.steps)
     if ck is None:
         print(f"train: note: {run_dir} has no checkpoint yet; training it from step 0 with its config.json",
               file=sys.stderr)  # fmt: skip
@@ -226,7 +220,7 @@ def open_run(args) -> tuple[RunConfig | None, Path]:
     return None, run_dir
 
 
-def start(args, cfg: RunConfig, run_dir: Path, ck: dict | None, init: dict | None = None) -> Trainer:
+def start(args, cfg: RunConfig, run_dir: Path, ck: dict | None, init: dict | None = None) -> TrainingLoop:
     """Build the trainer and restore ``ck`` — every check passed — then write the run's files."""
     trainer = build_trainer(cfg, run_dir)
     try:
@@ -255,7 +249,7 @@ def start(args, cfg: RunConfig, run_dir: Path, ck: dict | None, init: dict | Non
         if args.rerun:
             from tools.viz import TrainingRecorder
 
-            trainer.logger = TrainingRecorder(run_dir, cfg)
+            trainer.callbacks.append(TrainingRecorder(run_dir, cfg))
     except BaseException:
         trainer.close()
         raise
@@ -316,7 +310,7 @@ def _run(args, cfg: RunConfig | None, run_dir: Path) -> int:
         return train(trainer, cfg, run_dir)
 
 
-def train(trainer: Trainer, cfg: RunConfig, run_dir: Path) -> int:
+def train(trainer: TrainingLoop, cfg: RunConfig, run_dir: Path) -> int:
     old_handlers = install_signal_handlers(trainer)
     t0 = time.perf_counter()
     try:
@@ -327,15 +321,15 @@ def train(trainer: Trainer, cfg: RunConfig, run_dir: Path) -> int:
             signal.signal(sig, h)
     wall = time.perf_counter() - t0
     timed_out = trainer.out_of_time()
-    if trainer.stop_requested and trainer.step < cfg.td3.total_steps and not timed_out:
+    if trainer.stop_requested and trainer.step < cfg.total_steps and not timed_out:
         print(f"stopped at step {trainer.step}; continue with: train --resume {run_dir}", file=sys.stderr)
         return 130
-    if timed_out and trainer.step < cfg.td3.total_steps:
+    if timed_out and trainer.step < cfg.total_steps:
         print(f"--minutes reached at step {trainer.step} (checkpoint saved); continue with: train --resume {run_dir}")
     ref = read_reference(run_dir) or {}
     ev, nan = trainer.last_eval, {"mean": float("nan")}
     print(
-        f"{'so far' if timed_out and trainer.step < cfg.td3.total_steps else 'done'}: {run_dir}  steps {trainer.step}  wall {wall:.0f} s  success {ev.get('success', float('nan')):.2f}  "
+        f"{'so far' if timed_out and trainer.step < cfg.total_steps else 'done'}: {run_dir}  steps {trainer.step}  wall {wall:.0f} s  success {ev.get('success', float('nan')):.2f}  "
         f"RMSE {ev.get('rmse', float('nan')):.4f} m  (DLS: success {ref.get('success', nan)['mean']:.2f}, "
         f"RMSE {ref.get('rmse', nan)['mean']:.4f} m)"
     )

@@ -337,7 +337,7 @@ class TrainingRecorder:
 
     def _open(self, step: int, trainer) -> None:
         name = "recording.rrd" if step == 0 else f"recording_from_{step}.rrd"
-        layers, heads = gt_shape(trainer.agent.actor)
+        layers, heads = gt_shape(trainer.actor)
         reach = float(np.sum(trainer.eval_env.chain.link_lengths))
         bp = training_blueprint(reach, layers, heads)
         self.rec = open_recording(self.run_dir / name, f"train_{self.cfg.actor}_{self.cfg.robot}", bp)
@@ -347,9 +347,9 @@ class TrainingRecorder:
 
     def start(self, trainer) -> None:
         self._open(trainer.step, trainer)
-        if hasattr(trainer.agent.actor, "biases"):  # B_h from the first step on, not only after an evaluation
+        if hasattr(trainer.actor, "biases"):  # B_h from the first step on, not only after an evaluation
             self.rec.set_time(STEP, sequence=trainer.step)
-            log_biases(self.rec, trainer.agent.actor)
+            log_biases(self.rec, trainer.actor)
 
     def scalars(self, step: int, row: dict) -> None:
         self.rec.set_time(STEP, sequence=step)
@@ -364,7 +364,7 @@ class TrainingRecorder:
             rec.log(f"eval/{k}/policy", rr.Scalars(float(row[k])))
             if self.dls is not None:
                 rec.log(f"eval/{k}/dls", rr.Scalars(self.dls[k]))
-        actor = trainer.agent.actor
+        actor = trainer.actor
         if hasattr(actor, "biases"):
             log_biases(rec, actor)
         t0 = self.evaluations * episode_length(trainer.eval_env)

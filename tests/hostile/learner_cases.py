@@ -35,7 +35,7 @@ def _no_nan_checkpoint(tmp: Path, result: Result) -> str | None:
     if not ck.exists():
         return None
     sd = torch.load(ck, weights_only=True)["agent"]
-    from tools.checkpoint import non_finite
+    from agents.checkpoint import non_finite
 
     return None if non_finite(sd) is None else "a checkpoint holding NaN/inf was written"
 

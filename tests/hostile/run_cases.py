@@ -93,7 +93,7 @@ def ck_step(run: Path) -> int:
 
 def resave(run: Path, edit) -> None:
     """Load the checkpoint, let ``edit(ck)`` change it, save it back the way `train` saves."""
-    from tools.checkpoint import save_checkpoint
+    from agents.checkpoint import save_checkpoint
 
     ck = torch.load(run / "checkpoint.pt", weights_only=True)
     edit(ck)
@@ -199,7 +199,7 @@ def config_json_is_a_directory(tmp: Path) -> Result:
 
 
 def _old_checkpoint_survives(tmp: Path, result: Result) -> str | None:
-    from tools.checkpoint import load_checkpoint
+    from agents.checkpoint import load_checkpoint
 
     if sha(tmp / "run" / "checkpoint.pt") != json.loads((tmp / "before.json").read_text())["ck"]:
         return "the old checkpoint was replaced or damaged"
@@ -217,7 +217,7 @@ def _disk_full(*a, **k):
 def checkpoint_disk_full(tmp: Path) -> Result:
     run = run_copy(tmp)
     snapshot(run)
-    with mock.patch("tools.checkpoint.torch.save", _disk_full):
+    with mock.patch("agents.checkpoint.torch.save", _disk_full):
         return resume(run, "--steps", "600")
 
 
@@ -874,7 +874,7 @@ def evaluate_missing_run(tmp: Path) -> Result:
 
 @case(7)
 def api_load_checkpoint_of_garbage(tmp: Path) -> Result:
-    from tools.checkpoint import load_checkpoint
+    from agents.checkpoint import load_checkpoint
 
     (tmp / "checkpoint.pt").write_bytes(b"PK\x03\x04" + os.urandom(64))
     return api(lambda: load_checkpoint(tmp))

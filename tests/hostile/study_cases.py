@@ -21,7 +21,7 @@ def study(*args) -> Result:
 
 def fake_study(tmp: Path, trials: list, finished: dict | None = None) -> Path:
     """A study folder whose study.json lists ``trials`` (as a run of the grid would write it)."""
-    from tools.study import SCHEMA, VERSION, StudyGrid
+    from tools.study_plan import SCHEMA, VERSION, StudyGrid
 
     d = tmp / "st"
     (d / "trials").mkdir(parents=True)
@@ -127,7 +127,7 @@ def _bad_trial(kind: str) -> dict:
     name = "iiwa_tracking_td3_mlp_seed0"
     ev = {"schema": "structprior.study_eval", "trial": name, "step": 200, "final": {}, "robot": "iiwa",
           "task": "tracking", "actor": "mlp", "seed": 0}  # fmt: skip
-    from tools.study import EVAL_SCHEMA, EVAL_VERSION
+    from tools.study_plan import EVAL_SCHEMA, EVAL_VERSION
 
     ev |= {"schema": EVAL_SCHEMA, "version": EVAL_VERSION}
     metrics = {"step": 200, "rmse": 0.01, "success": 1.0}
