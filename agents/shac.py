@@ -38,89 +38,12 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import asdict, dataclass, fields
 
 import torch
 from torch import nn
 
-from agents.config import COUNT, NON_NEGATIVE, POSITIVE, Range, build_dataclass, check_fields
+from agents.config import SHACConfig
 from agents.td3 import _check_adam, _check_tensors, soft_update
-from structprior.errors import StructPriorError
-
-
-@dataclass(frozen=True)
-class SHACConfig:
-    """Every SHAC setting; the defaults are what worked on the tracking task here (method §9),
-    the paper's value (DiffRL's Ant config) in brackets where it differs or is ours."""
-
-    # the window and its return
-    horizon: int = 16  # h, steps per window [32]
-    gamma: float = 0.99  # discount γ [0.99]
-    reward_scale: float = 1.0  # r ← this · r in both losses [1]
-    # optimisation (Adam for both networks)
-    actor_lr: float = 5e-4  # start of the linear decay [2e-3]
-    critic_lr: float = 2e-3  # start of the linear decay [2e-3]
-    lr_final: float = 1e-5  # both rates decay linearly to this (learn's progress or lr_decay_windows) [1e-5]
-    lr_decay_windows: int = 0  # learn calls of the decay when learn gets no progress; 0 = constant [max_epochs]
-    betas: tuple = (0.7, 0.95)  # Adam β₁, β₂ [(0.7, 0.95)]
-    grad_clip: float = 1.0  # max gradient norm of L_π and of L_V [1.0]
-    # the critic V(s)
-    lam: float = 0.95  # λ of the TD(λ) targets [0.95]
-    critic_iterations: int = 8  # passes over the window's data per fit [16]
-    critic_batches: int = 4  # minibatches per pass, of h·E / this samples each [4]
-    critic_hidden: int = 128  # width of its 2 hidden layers (Linear → LayerNorm → ELU) [64, 64]
-    target_alpha: float = 0.2  # α of θ' ← α θ' + (1 − α) θ, the share of the old target kept [0.2]
-    obs_norm: bool = True  # the critic reads (s − mean) / std, running statistics [obs_rms: True]
-    # exploration and regularisation of the deterministic, tanh-bounded actors (ours)
-    noise_std: float = 0.2  # σ of a = a_max tanh(u + σε) in the window [the paper's actor is Gaussian]
-    preact_reg: float = 0.01  # λ_u of λ_u mean(u²) added to L_π, as TD3's (method §5) [none]
-    # gradient paths and env handling (ours; SHAC's choice in brackets)
-    bootstrap_grad: float = 1.0  # scale of the gradient through V'(s_end) into the actions [1]
-    policy_feedback_grad: bool = False  # also backpropagate through the actor's input s_t [true]
-    stagger: bool = True  # desynchronise the envs' episodes at the first window (SHAC.stagger) [no]
-    # implementation (the same gradient either way, up to float rounding)
-    batched_actor_grad: bool = True  # the actor's backward once over the window's h·E states (_backward_batched)
-
-    def __post_init__(self):
-        check_fields(self, SHAC_RANGES, "shac.")
-        b = self.betas
-        if not (isinstance(b, tuple | list) and len(b) == 2 and all(isinstance(x, int | float) for x in b)):
-            raise StructPriorError(f"shac.betas must be two numbers in [0, 1), got {b!r}")
-        if not all(0 <= x < 1 for x in b):
-            raise StructPriorError(f"shac.betas must be two numbers in [0, 1), got {b!r}")
-        object.__setattr__(self, "betas", (float(b[0]), float(b[1])))
-
-    def to_dict(self) -> dict:
-        return asdict(self) | {"betas": list(self.betas)}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> SHACConfig:
-        d = dict(d)
-        if "betas" in d and isinstance(d["betas"], list):
-            d["betas"] = tuple(d["betas"])
-        return build_dataclass(cls, d)
-
-
-SHAC_RANGES = {
-    "horizon": Range(1, 10**5),
-    "gamma": Range(0, 1),
-    "lam": Range(0, 1),
-    "actor_lr": Range(0, 1, lo_open=True),
-    "critic_lr": Range(0, 1, lo_open=True),
-    "lr_final": Range(0, 1, lo_open=True),
-    "lr_decay_windows": Range(0, 10**12),
-    "grad_clip": POSITIVE,
-    "critic_iterations": Range(0, 10**4),
-    "critic_batches": COUNT,
-    "critic_hidden": Range(1, 8192),
-    "target_alpha": Range(0, 1),
-    "reward_scale": POSITIVE,
-    "noise_std": NON_NEGATIVE,
-    "preact_reg": NON_NEGATIVE,
-    "bootstrap_grad": Range(0, 1),
-}
-_FLAGS = {"betas", "obs_norm", "stagger", "policy_feedback_grad", "batched_actor_grad"}
-assert set(SHAC_RANGES) | _FLAGS == {f.name for f in fields(SHACConfig)}, "every number needs a range"
 
 
 class RunningMeanStd(nn.Module):

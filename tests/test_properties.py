@@ -28,7 +28,7 @@ from hypothesis.extra.numpy import arrays
 import robots
 from agents.actors import AGNOSTIC_ACTORS
 from agents.config import DEPTH, TD3_RANGES, WIDTH, NetConfig, Range, TD3Config, build_dataclass
-from agents.shac import SHAC_RANGES, SHACConfig
+from agents.config import SHAC_RANGES, SHACConfig
 from envs import TrackingEnv
 from envs.kinematic_env import KinematicTrackingVectorEnv
 from envs.task import (

@@ -16,7 +16,7 @@ from conftest import quick_train as train_main
 import robots
 from structprior import StructuralPrior
 from tools.structprior_cli import main as sp_main
-from tools.viz import columns, frames, read_blueprint, read_recording, sequence_range, tensor_values
+from tools.viz_read import columns, frames, read_blueprint, read_recording, sequence_range, tensor_values
 
 SPATIAL = ("Points3D:positions", "LineStrips3D:strips", "Asset3D:blob", "Mesh3D:vertex_positions")
 

@@ -35,8 +35,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 from agents.actors import ACTORS, AGNOSTIC_ACTORS
-from agents.config import COUNT, NetConfig, Range, TD3Config, build_dataclass, check_fields
-from agents.shac import SHACConfig
+from agents.config import COUNT, NetConfig, Range, SHACConfig, TD3Config, build_dataclass, check_fields
 from envs.task import TaskConfig, configure, make_task
 from structprior.errors import StructPriorError
 from structprior.prior import PRESETS as PRIOR_PRESETS

@@ -22,7 +22,7 @@ import tokenize
 from dataclasses import MISSING, dataclass, fields
 
 from agents.config import DEPTH, TD3_RANGES, WIDTH, NetConfig, TD3Config
-from agents.shac import SHAC_RANGES, SHACConfig
+from agents.config import SHAC_RANGES, SHACConfig
 from envs.task import FIELD_RULES, VARIANT_FIELDS, TaskConfig
 from tools.config import CHOICES, DEFAULT_PRESET, PRESETS, RUN_RANGES, RunConfig
 

@@ -143,7 +143,7 @@ def no_secret_under(folder: Path) -> str | None:
         if p.suffix == ".rrd":  # compressed: decode with the SDK, search each batch's raw Arrow buffers
             import pyarrow as pa
 
-            from tools.viz import read_recording
+            from tools.viz_read import read_recording
 
             for entity, batches in read_recording(p).items():
                 for rb in batches:

@@ -66,7 +66,7 @@ def _leak(warn: bool = True, visuals: int = 1):
         leak = no_secret_under(tmp)
         if leak:
             return f"leak: {leak}"
-        from tools.viz import read_recording
+        from tools.viz_read import read_recording
 
         l2 = [e for e in read_recording(tmp / "p.rrd") if "_geometries/l2/" in e]
         extra = sorted(set(l2) - {f"/t/visual_geometries/l2/visual_{i}" for i in range(visuals)})
