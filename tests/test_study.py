@@ -57,14 +57,11 @@ def test_study_runs_aggregates_and_resumes_exactly(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     block(a)
     block(b)
-    t0 = time.perf_counter()
     p = study_proc(a, "--workers", "2")
-    out, err = p.communicate(timeout=240)
-    wall_a = time.perf_counter() - t0
+    out, err = p.communicate(timeout=600)  # a hang guard, not a speed test (benchmarks time the study)
     # the blocked trial fails, is reported, and the other two finish: exit 1, aggregate written
     assert p.returncode == 1, err[-2000:]
     assert f"trial {BLOCKED} failed" in err and "is a regular file" in err
-    assert wall_a < 120, f"2-trial study took {wall_a:.0f} s"
     A = agg(a)
     assert A["trials"]["finished"] == ["iiwa_tracking_td3_mlp_seed0", "iiwa_tracking_td3_mlp_seed1"]
     assert A["trials"]["missing"] == [BLOCKED]
@@ -156,7 +153,8 @@ def test_grid_from_config_file_and_flags(tmp_path):
     assert StudyGrid.from_dict(grid.to_dict()) == grid
     trials = plan(tmp_path / "s", grid)
     assert [t.name for t in trials] == ["iiwa_tracking_td3_mlp_seed1", "iiwa_tracking_td3_gt_seed1"]
-    assert trials[0].total_steps == 500 and "td3.tau=0.01" in trials[0].argv
+    assert trials[0].total_steps == 500 and trials[0].config["td3"]["tau"] == 0.01
+    assert trials[0].config["td3"]["actor_lr"] == 3e-4 and trials[0].config["seed"] == 1
     # the grid recorded in study.json must match a re-run's
     from tools.study_plan import settle_grid, write_study_file
 
@@ -172,9 +170,9 @@ def test_grid_of_both_algorithms_trains_shac_in_the_twin(tmp_path):
                                 "--steps", "2000", "--warmup", "500", "--batch-size", "64"])  # fmt: skip
     td3, shac = plan(tmp_path / "s", grid_from_args(args))
     assert (td3.name, shac.name) == ("iiwa_tracking_td3_mlp_seed0", "iiwa_tracking_shac_mlp_seed0")
-    assert "--warmup" in td3.argv and "--warmup" not in shac.argv and "--batch-size" not in shac.argv
-    sim = shac.argv[shac.argv.index("--sim") + 1]
-    assert sim == "kinematic" and shac.argv[shac.argv.index("--algo") + 1] == "shac"
+    assert (td3.config["td3"]["warmup_steps"], td3.config["td3"]["batch_size"]) == (500, 64)
+    assert (shac.config["td3"]["warmup_steps"], shac.config["td3"]["batch_size"]) != (500, 64)  # TD3's: not SHAC's
+    assert (shac.config["sim"], shac.config["algo"], shac.total_steps) == ("kinematic", "shac", 2000)
 
 
 def test_stability_start_is_off_the_reference():

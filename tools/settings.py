@@ -21,8 +21,7 @@ import textwrap
 import tokenize
 from dataclasses import MISSING, dataclass, fields
 
-from agents.config import DEPTH, TD3_RANGES, WIDTH, NetConfig, TD3Config
-from agents.config import SHAC_RANGES, SHACConfig
+from agents.config import DEPTH, SHAC_RANGES, TD3_RANGES, WIDTH, NetConfig, SHACConfig, TD3Config
 from envs.task import FIELD_RULES, VARIANT_FIELDS, TaskConfig
 from tools.config import CHOICES, DEFAULT_PRESET, PRESETS, RUN_RANGES, RunConfig
 
@@ -105,6 +104,13 @@ def settings(preset: str = DEFAULT_PRESET) -> list[Setting]:
             out.append(Setting(f"{prefix}.{f.name}" if prefix else f.name, kind, value, allowed(prefix, f.name, value),
                                helps.get(f.name, "")))  # fmt: skip
     return out
+
+
+def flag_help(key: str, preset: str = DEFAULT_PRESET) -> str:
+    """A command-line flag's help for the config key it sets: the key's own help and allowed values,
+    read from its declaration (so ``train --help`` and ``study --help`` say what ``--settings`` says)."""
+    s = next(s for s in settings(preset) if s.key == key)
+    return f"{s.help} [{s.allowed}; {key}, default: the preset's, {_shown(s.default)} in {preset}]"
 
 
 def _shown(v) -> str:

@@ -4,9 +4,11 @@
         --tasks tracking --steps 8000 [--config study.toml] [--set KEY=VALUE ...] [--workers 2]
 
 The grid is actors × seeds × robots × task variants × algorithms (``td3``, ``shac``: SHAC trials
-always train in the twin and are not passed the grid's TD3-only --warmup/--batch-size), with one preset, schedule and ``--set`` overrides for all,
-from flags or a small JSON/TOML file (flags win). Every trial is an ordinary ``train`` run
-directory, ``STUDY_DIR/trials/ROBOT_TASK_ALGO_ACTOR_seedS`` (inspect, evaluate or ``train
+always train in the twin and do not get the grid's TD3-only --warmup/--batch-size), with one preset,
+schedule and ``--set`` overrides for all, from flags or a small JSON/TOML file (flags win). Every
+trial's config is made as ``train`` makes a new run's (``tools.trainer.make_config``; all checked
+before any trial runs) and written as the config.json of an ordinary ``train`` run directory,
+``STUDY_DIR/trials/ROBOT_TASK_ALGO_ACTOR_seedS`` (inspect, evaluate or ``train
 --resume`` it alone), its output in ``STUDY_DIR/logs/NAME.log``; after training, ``tools.study_eval``
 adds ``study_eval.json`` (per-episode metrics, stability study, paths). ``STUDY_DIR/study.json``
 records the grid: running the same command again (or ``study STUDY_DIR`` alone) skips finished
@@ -43,6 +45,7 @@ from structprior.files import atomic_write_text
 from tools.common import check_reps, run_cli
 from tools.study_plan import (
     COST,
+    GRID_SCHEDULE,
     STOP_FILE,
     StudyGrid,
     Trial,
@@ -278,6 +281,8 @@ GRID_FLAGS = ("actors", "seeds", "robots", "tasks", "algos", "preset", "sim", "n
 
 
 def parser() -> argparse.ArgumentParser:
+    from tools.settings import flag_help  # the config keys' own help (imports the configs, torch with them)
+
     p = argparse.ArgumentParser(prog="study", description=__doc__.split("\n")[0])
     p.add_argument("study_dir", type=Path, metavar="STUDY_DIR")
     p.add_argument("--config", type=Path, help="JSON or TOML file with any of the grid settings below")
@@ -292,12 +297,8 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--sim", help="default kinematic")
     s.add_argument("--num-envs", type=int, help="default 16")
     s.add_argument("--device", help="default cpu")
-    s.add_argument("--steps", type=int)
-    s.add_argument("--warmup", type=int)
-    s.add_argument("--batch-size", type=int)
-    s.add_argument("--eval-every", type=int)
-    s.add_argument("--eval-episodes", type=int)
-    s.add_argument("--checkpoint-every", type=int)
+    for flag, key in GRID_SCHEDULE.items():  # each sets one config key: its help is the key's (tools.settings)
+        s.add_argument(f"--{flag.replace('_', '-')}", type=int, help=flag_help(key))
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="train --set override (repeatable)")
     s.add_argument("--stability-episodes", type=int, help="episodes per σ of the final stability study")
     s.add_argument("--paths", type=int, help="held-out episodes whose paths are kept (default 3)")

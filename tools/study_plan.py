@@ -221,7 +221,7 @@ class Trial:
     actor: str
     seed: int
     run_dir: str  # absolute
-    argv: tuple[str, ...]  # train's arguments for a new run (without --threads)
+    config: dict  # the run's whole config (RunConfig.to_dict), written as its config.json when it starts
     total_steps: int
     eval_episodes: int
     stability_episodes: int
@@ -243,12 +243,28 @@ def _robot_arg(name: str) -> tuple[str, str]:
                            f"({', '.join(robots.names())}) nor a URDF file")  # fmt: skip
 
 
-def plan(study_dir: Path, grid: StudyGrid) -> list[Trial]:
-    """Every trial of the grid, each config checked as ``train`` checks it (one line on bad input)."""
-    from tools.config import split_overrides
-    from tools.train import new_config, parser
+# the grid's schedule fields and the config keys they set (warm-up and batch size are TD3's only)
+GRID_SCHEDULE = {"steps": "total_steps", "warmup": "td3.warmup_steps", "batch_size": "td3.batch_size",
+                 "eval_every": "eval_every", "eval_episodes": "eval_episodes", "checkpoint_every": "checkpoint_every"}  # fmt: skip
 
-    has_algo = any("--algo" in a.option_strings for a in parser()._actions)
+
+def trial_overrides(grid: StudyGrid, algo: str, seed: int) -> dict:
+    """The config keys one trial sets beyond its robot, actor, task and algorithm: its seed, the
+    grid's schedule and ``set`` (TD3's keys left out of a SHAC trial, which does not read them)."""
+    from tools.config import split_overrides
+
+    over = {"seed": seed}
+    for flag, key in GRID_SCHEDULE.items():
+        if getattr(grid, flag) is not None and not (algo == "shac" and flag in ("warmup", "batch_size")):
+            over[key] = getattr(grid, flag)
+    return over | {k: v for k, v in grid.set.items() if not (algo == "shac" and split_overrides({k: v})[1]["td3"])}
+
+
+def plan(study_dir: Path, grid: StudyGrid) -> list[Trial]:
+    """Every trial of the grid with its whole config, made as ``train`` makes a new run's
+    (``tools.trainer.make_config``) and checked before anything runs (one line on bad input)."""
+    from tools.trainer import make_config
+
     study_dir = Path(study_dir).absolute()
     trials, names = [], set()
     checked: dict[tuple, object] = {}
@@ -258,35 +274,18 @@ def plan(study_dir: Path, grid: StudyGrid) -> list[Trial]:
         if name in names:
             raise StructPriorError(f"two trials would both be named {name} (two robots of one file name?)")
         names.add(name)
-        run_dir = study_dir / "trials" / name
-        sim = "kinematic" if algo == "shac" else grid.sim  # SHAC learns through the twin only
-        argv = ["--robot", robot_arg, "--actor", actor, "--task", task, "--preset", grid.preset,
-                "--seed", str(seed), "--sim", sim, "--num-envs", str(grid.num_envs),
-                "--device", grid.device, "--out", str(run_dir)]  # fmt: skip
-        for flag in ("steps", "warmup", "batch_size", "eval_every", "eval_episodes", "checkpoint_every"):
-            if algo == "shac" and flag in ("warmup", "batch_size"):  # TD3's settings; SHAC's are shac.*
-                continue
-            if getattr(grid, flag) is not None:
-                argv += [f"--{flag.replace('_', '-')}", str(getattr(grid, flag))]
-        for k, v in grid.set.items():
-            if algo == "shac" and split_overrides({k: v})[1]["td3"]:
-                continue  # TD3's settings, as its flags above, are not SHAC's
-            argv += ["--set", f"{k}={json.dumps(v)}"]
-        if has_algo:
-            argv += ["--algo", algo]
         key = (robot, task, algo, actor)
         if key not in checked:  # seeds change nothing else: one full check per combination
             try:
-                args = parser().parse_args(argv)
-            except SystemExit:
-                raise StructPriorError(f"trial {name}: train does not accept {' '.join(argv)}") from None
-            try:
-                checked[key] = new_config(args)
+                checked[key] = make_config(robot_arg, actor, preset_name=grid.preset, algo=algo, task=task,
+                                           sim="kinematic" if algo == "shac" else grid.sim,  # SHAC: the twin only
+                                           num_envs=grid.num_envs, device=grid.device,
+                                           overrides=trial_overrides(grid, algo, seed))  # fmt: skip
             except StructPriorError as exc:
                 raise StructPriorError(f"trial {name}: {exc}") from None
         cfg = replace(checked[key], seed=seed)
         trials.append(
-            Trial(name, robot_arg, robot_name, task, algo, actor, seed, str(run_dir), tuple(argv),
+            Trial(name, robot_arg, robot_name, task, algo, actor, seed, str(study_dir / "trials" / name), cfg.to_dict(),
                   cfg.total_steps, cfg.eval_episodes, grid.stability_episodes or cfg.eval_episodes, grid.paths)
         )  # fmt: skip
     return trials

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import json
 import logging
 import math
 import os
@@ -107,9 +108,23 @@ def _stop_asked(stop: Path, session: str) -> bool:
         return False
 
 
+def _start_run(run_dir: Path, config: dict) -> None:
+    """A new trial's run directory with its config.json (as ``train --out`` would make them); an
+    existing run is left as it is."""
+    if os.path.lexists(run_dir) and not run_dir.is_dir():  # (the worker stays small: no tools.run_dir here)
+        kind = "a regular file" if run_dir.is_file() else "not a folder"
+        raise StructPriorError(f"{run_dir} is {kind}; a trial's run directory is a folder: move it away")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StructPriorError(f"cannot create {run_dir}: {exc.strerror}; check the study folder") from None
+    if not os.path.lexists(run_dir / "config.json"):
+        atomic_write_text(run_dir / "config.json", json.dumps(config, indent=1))
+
+
 def run_trial(trial: dict, ctx: dict) -> dict:
     """Train (or resume) one trial, then its final evaluation; returns its status. Ray task body."""
-    t = Trial(**{k: tuple(v) if k == "argv" else v for k, v in trial.items()})
+    t = Trial(**trial)
     run_dir, study_dir = Path(t.run_dir), Path(ctx["study_dir"])
     log_path = study_dir / "logs" / f"{t.name}.log"
     stop, session = study_dir / STOP_FILE, ctx["session"]
@@ -129,10 +144,13 @@ def run_trial(trial: dict, ctx: dict) -> dict:
             log.write(f"== study session {session}: trial {t.name} on pid {os.getpid()}\n")
             log.flush()
             _wait_for_lock(run_dir)
-            if (run_dir / "checkpoint.pt").exists():
-                cmd = _child_cmd("tools.train", ["--resume", t.run_dir, "--threads", threads])
-            else:
-                cmd = _child_cmd("tools.train", [*t.argv, "--threads", threads])
+            try:
+                _start_run(run_dir, t.config)
+            except StructPriorError as exc:  # the folder cannot be a run's (a file there, …): this trial fails
+                log.write(f"study: error: {exc}\n== exit 2\n")
+                return out | {"status": "failed", "error": str(exc)}
+            # train trains a run directory holding a config.json and no checkpoint from step 0
+            cmd = _child_cmd("tools.train", ["--resume", t.run_dir, "--threads", threads])
             log.write("$ " + " ".join(cmd[3:]) + "\n")
             log.flush()
             rc = _run_child(cmd, log, env, stop, session)

@@ -33,8 +33,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import torch
-
 from agents.actors import ACTORS, AGNOSTIC_ACTORS
 from agents.checkpoint import (
     CHECKPOINT_NAME,
@@ -53,12 +51,9 @@ from tools.config import (
     ALGOS,
     DEFAULT_PRESET,
     PRESETS,
-    SHAC_ON_TD3,
     SIMS,
     RunConfig,
     parse_sets,
-    preset,
-    robot_names,
     split_overrides,
 )
 from tools.run_dir import (
@@ -69,7 +64,8 @@ from tools.run_dir import (
     make_out_dir,
     read_run_config,
 )
-from tools.trainer import build_trainer, load_actor, load_value_critic, resolve_config
+from tools.settings import flag_help
+from tools.trainer import build_trainer, check_device, load_actor, load_value_critic, make_config, pick_device
 
 LOGS = ("metrics.jsonl", "episodes.jsonl")
 # options that make a run's config; --resume takes its config from config.json instead
@@ -78,16 +74,10 @@ CONFIG_FLAGS = ("preset", "task", "seed", "out", "sim", "num_envs", "updates_per
 TD3_FLAGS = ("updates_per_step", "warmup", "batch_size")  # settings SHAC does not have (it has shac.*)
 
 
-def pick_device(name: str) -> str:
-    if name == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    check_device(name)
-    return name
-
-
-def check_device(device: str) -> None:
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise StructPriorError(f"device {device} asked for, but this torch sees no CUDA device; use cpu")
+# the flags that set one config key each (the rest of a new run's config: tools.trainer.make_config)
+FLAG_KEYS = {"steps": "total_steps", "seed": "seed", "eval_every": "eval_every", "eval_episodes": "eval_episodes",
+             "checkpoint_every": "checkpoint_every", "updates_per_step": "td3.updates_per_round",
+             "warmup": "td3.warmup_steps", "batch_size": "td3.batch_size"}  # fmt: skip
 
 
 def install_signal_handlers(trainer: TrainingLoop) -> dict:
@@ -108,57 +98,26 @@ def install_signal_handlers(trainer: TrainingLoop) -> dict:
 
 # --- a new run: config first, then the directory ------------------------------------------------------
 def new_config(args) -> RunConfig:
-    """The run's whole config from the flags and --set, checked, before any file is touched."""
+    """The run's whole config from the flags and --set (``tools.trainer.make_config``), checked,
+    before any file is touched."""
     source = init_source(args) if args.init_from is not None else None
     args.robot, args.actor = args.robot or "iiwa", args.actor or "gt"
     name = args.preset or DEFAULT_PRESET
-    base = PRESETS[name]
-    algo = args.algo or base.algo
-    if algo == "shac":
+    algo = args.algo or PRESETS[name].algo
+    sets = parse_sets(args.set)
+    if algo == "shac":  # TD3's settings would be accepted and ignored: refused, in the words of their flags
         td3_only = [f"--{f.replace('_', '-')}" for f in TD3_FLAGS if getattr(args, f) is not None]
         if td3_only:
             why = "" if args.algo else f" and preset {name} trains SHAC (for TD3 add --algo td3)"
             raise StructPriorError(f"{td3_only[0]} is a TD3 setting{why}; SHAC's are shac.* (--set shac.horizon=32)")
-    over = {"robot": args.robot, "actor": args.actor, "device": pick_device(args.device or "auto"), "algo": algo}
-    if algo == "shac" and base.algo != "shac":  # SHAC on a TD3 preset: its schedule (tools.config)
-        over |= SHAC_ON_TD3
-    # the robot-agnostic actor trains in the twin by default (several arms at once), as SHAC must
-    sim = args.sim or ("kinematic" if algo == "shac" or args.actor in AGNOSTIC_ACTORS else base.sim)
-    arms = len(robot_names(args.robot))
-    if args.num_envs:
-        envs = args.num_envs
-    elif sim == "pybullet" and arms > 1:  # one env per arm (each vector step steps them in turn)
-        envs = arms
-    else:  # the preset's (or SHAC's) count, at least one env per arm
-        envs = max(over.get("num_envs", base.num_envs if sim == base.sim else 1), arms)
-    over |= {"sim": sim, "num_envs": envs, "compile": args.compile}
-    flags = {
-        "seed": "seed",
-        "updates_per_step": "updates_per_round",
-        "eval_every": "eval_every",
-        "eval_episodes": "eval_episodes",
-        "checkpoint_every": "checkpoint_every",
-        "steps": "total_steps",
-        "warmup": "warmup_steps",
-        "batch_size": "batch_size",
-    }
-    over |= {key: getattr(args, flag) for flag, key in flags.items() if getattr(args, flag) is not None}
-    sets = parse_sets(args.set)
-    if algo == "shac":  # TD3's settings would be accepted and ignored (its flags are refused above)
         ignored = sorted(split_overrides(sets)[1]["td3"])
         if ignored:
             raise StructPriorError(f"--set {ignored[0]} is a TD3 setting (td3.{ignored[0]}), which SHAC does not "
                                    f"read; SHAC's are shac.* (--set shac.{ignored[0]}=... where it has one)")  # fmt: skip
-    over |= sets
-    robot_over = split_overrides(over)[2]
-    cfg = preset(name, args.task, **{k: v for k, v in over.items() if not k.startswith("robot.")})
-    check_device(cfg.device)
-    try:
-        cfg = resolve_config(cfg, robot_over)
-    except (TypeError, ValueError) as exc:
-        if isinstance(exc, StructPriorError):
-            raise
-        raise StructPriorError(f"robot '{cfg.robot}' cannot become a task: {exc}") from None
+    over = {key: getattr(args, flag) for flag, key in FLAG_KEYS.items() if getattr(args, flag) is not None}
+    cfg = make_config(args.robot, args.actor, preset_name=name, algo=args.algo, task=args.task, sim=args.sim,
+                      num_envs=args.num_envs, device=args.device or "auto", compile=args.compile,
+                      overrides=over | sets)  # fmt: skip
     if source is not None:
         cfg = replace(cfg, init_from=check_init_source(args.init_from, *source, cfg))
     return cfg
@@ -337,15 +296,13 @@ def train(trainer: TrainingLoop, cfg: RunConfig, run_dir: Path) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="train", description="Train an actor with TD3 on the tracking task.")
+    p = argparse.ArgumentParser(prog="train", description="Train an actor (SHAC or TD3) to track end-effector paths; every setting: train --settings.")
     p.add_argument("--robot", default=None, help="registered robot name or path to a serial-arm URDF (default iiwa)")
     p.add_argument("--actor", choices=[*ACTORS, *AGNOSTIC_ACTORS], default=None,
                    help="default gt; ugt: the robot-agnostic GT (several robots: --robot iiwa,panda,ur5)")  # fmt: skip
     p.add_argument("--preset", choices=list(PRESETS), default=None,
                    help=f"default {DEFAULT_PRESET} (SHAC, tracking task); quick: TD3; paper: Tables 1–2")  # fmt: skip
     p.add_argument("--task", choices=list(TASKS), default=None, help="task (default: the preset's)")
-    p.add_argument("--steps", type=int, help="total environment steps")
-    p.add_argument("--seed", type=int, default=None, help="default 0")
     p.add_argument("--out", help="run directory (default runs/ROBOT_ACTOR_PRESET[_TASK]_seedS)")
     p.add_argument(
         "--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint (with --steps: a new total)"
@@ -364,14 +321,8 @@ def parser() -> argparse.ArgumentParser:
         "--threads", type=int, help="torch CPU threads (default: 1 on machines with ≤ 2 cores, else torch's default)"
     )
     p.add_argument("--compile", action="store_true", help="torch.compile the networks (slow start; see README)")
-    p.add_argument(
-        "--updates-per-step", type=int, help="TD3 updates per update round (one round per train_every transitions)"
-    )
-    p.add_argument("--warmup", type=int, help="uniform-random warm-up steps")
-    p.add_argument("--batch-size", type=int)
-    p.add_argument("--eval-every", type=int)
-    p.add_argument("--eval-episodes", type=int)
-    p.add_argument("--checkpoint-every", type=int)
+    for flag, key in FLAG_KEYS.items():  # each sets one config key: its help is the key's (tools.settings)
+        p.add_argument(f"--{flag.replace('_', '-')}", type=int, help=flag_help(key))
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field (repeatable)")
     p.add_argument("--rerun", action="store_true", help="also write a Rerun recording into the run directory")
     p.add_argument("--settings", action="store_true",

@@ -32,7 +32,7 @@ from structprior.prior import StructuralPrior
 from structprior.torch_kinematics import TorchArm
 from structprior.universal import RobotTable
 from tools.common import resolve_robots, spec_chain_and_prior
-from tools.config import RunConfig, robot_names
+from tools.config import DEFAULT_PRESET, PRESETS, SHAC_ON_TD3, RunConfig, preset, robot_names, split_overrides
 
 TRAIN_SEED_OFFSET = 2**32  # training resets never use the held-out seeds (10⁶ + i)
 
@@ -63,6 +63,59 @@ def evaluation_row(episodes: list) -> dict:
             row |= {f"{name}/{k}": v["mean"] for k, v in summarize(e.metrics() for e in eps).items()}
     row["target_seed0"] = HELD_OUT_SEED  # training evaluates on the validation set
     return row
+
+
+# --- a new run's config ----------------------------------------------------------------------------
+def pick_device(name: str) -> str:
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    check_device(name)
+    return name
+
+
+def check_device(device: str) -> None:
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise StructPriorError(f"device {device} asked for, but this torch sees no CUDA device; use cpu")
+
+
+def make_config(robot: str = "iiwa", actor: str = "gt", *, preset_name: str | None = None, algo: str | None = None,
+                task: str | None = None, sim: str | None = None, num_envs: int | None = None, device: str = "auto",
+                compile: bool = False, overrides: dict | None = None) -> RunConfig:  # fmt: skip
+    """A new run's whole config, checked and resolved (robot spec pinned by sha256, prior preset
+    fixed), before any file is touched: the preset (default ``DEFAULT_PRESET``), what choosing SHAC,
+    the simulator and several arms imply where not given, then ``overrides`` — any config key, bare
+    or dotted, as ``--set`` takes them (``total_steps``, ``td3.batch_size``, ``robot.home``, …).
+    ``train`` and ``study`` both make their runs' configs here."""
+    name = preset_name or DEFAULT_PRESET
+    if name not in PRESETS:
+        raise StructPriorError(f"unknown preset '{name}'; known: {', '.join(PRESETS)}")
+    base, overrides = PRESETS[name], dict(overrides or {})
+    algo = algo or base.algo
+    if algo == "shac" and (td3 := sorted(split_overrides(overrides)[1]["td3"])):
+        raise StructPriorError(f"{td3[0]} is a TD3 setting (td3.{td3[0]}), which SHAC does not read; "
+                               f"SHAC's are shac.* (shac.{td3[0]} where it has one)")  # fmt: skip
+    over = {"robot": robot, "actor": actor, "device": pick_device(device), "algo": algo}
+    if algo == "shac" and base.algo != "shac":  # SHAC on a TD3 preset: its schedule (tools.config)
+        over |= SHAC_ON_TD3
+    # the robot-agnostic actor trains in the twin by default (several arms at once), as SHAC must
+    sim = sim or ("kinematic" if algo == "shac" or actor in AGNOSTIC_ACTORS else base.sim)
+    arms = len(robot_names(robot))
+    if num_envs:
+        envs = num_envs
+    elif sim == "pybullet" and arms > 1:  # one env per arm (each vector step steps them in turn)
+        envs = arms
+    else:  # the preset's (or SHAC's) count, at least one env per arm
+        envs = max(over.get("num_envs", base.num_envs if sim == base.sim else 1), arms)
+    over |= {"sim": sim, "num_envs": envs, "compile": compile} | overrides
+    robot_over = split_overrides(over)[2]
+    cfg = preset(name, task, **{k: v for k, v in over.items() if not k.startswith("robot.")})
+    check_device(cfg.device)
+    try:
+        return resolve_config(cfg, robot_over)
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, StructPriorError):
+            raise
+        raise StructPriorError(f"robot '{cfg.robot}' cannot become a task: {exc}") from None
 
 
 # --- wiring: the real env, agent and evaluation of a RunConfig ----------------------------------------
