@@ -268,6 +268,18 @@ def observation_layout(cfg: TaskConfig, n: int) -> ObsLayout:
     )
 
 
+def observation_table() -> str:
+    """Every observation field of every task as one Markdown table (field, size with N the chain's
+    joints, unit, meaning, tasks): README's, generated here so that it cannot drift (tests/test_readme.py)."""
+    rows = ["| field | size | unit | meaning | tasks |", "|---|---|---|---|---|"]
+    for f in dict.fromkeys(f for fs in VARIANT_FIELDS.values() for f in fs):
+        spec, big = FIELDS[f], 10**6  # a size that grows with n is N's
+        size = "N" if spec.size(big) == big else str(spec.size(big))
+        tasks = ", ".join(v for v, fs in VARIANT_FIELDS.items() if f in fs)
+        rows.append(f"| `{f}` | {size} | {spec.unit} | {spec.meaning} | {tasks} |")
+    return "\n".join(rows)
+
+
 def observe(cfg: TaskConfig, snap: Snapshot):
     """The float32 observation: the variant's fields, concatenated in layout order."""
     parts = [FIELDS[f].value(snap, cfg) for f in VARIANT_FIELDS[cfg.variant]]
