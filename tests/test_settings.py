@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from structprior.errors import StructPriorError
-from tools.config import PRESETS, preset
+from tools.config import PRESETS, RunConfig, preset
 from tools.settings import SECTIONS, field_help, markdown, settings
 from tools.train import main as train_main
 
@@ -63,3 +63,13 @@ def test_stated_bounds_are_enforced(row):
         with pytest.raises(StructPriorError) as e:
             preset("quick", **{row.key: v})
         assert row.key.split(".")[-1] in str(e.value)
+
+
+def test_a_flag_that_sets_one_key_shows_that_keys_declared_help():
+    from tools.study import parser as study_parser
+    from tools.train import parser as train_parser
+
+    help_of_steps = " ".join(field_help(RunConfig)["total_steps"].split())
+    for p in (train_parser(), study_parser()):
+        text = " ".join(p.format_help().split())
+        assert help_of_steps in text and "td3.warmup_steps, default: the preset's" in text

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import functools
 import inspect
 import io
 import math
@@ -106,11 +107,28 @@ def settings(preset: str = DEFAULT_PRESET) -> list[Setting]:
     return out
 
 
+@functools.cache
+def _by_key(preset: str) -> dict[str, Setting]:
+    return {s.key: s for s in settings(preset)}  # reading the declarations' source takes ~0.2 s: once
+
+
 def flag_help(key: str, preset: str = DEFAULT_PRESET) -> str:
     """A command-line flag's help for the config key it sets: the key's own help and allowed values,
     read from its declaration (so ``train --help`` and ``study --help`` say what ``--settings`` says)."""
-    s = next(s for s in settings(preset) if s.key == key)
+    s = _by_key(preset)[key]
     return f"{s.help} [{s.allowed}; {key}, default: the preset's, {_shown(s.default)} in {preset}]"
+
+
+SETTING = "setting:"  # a flag's help "setting:KEY" is KEY's own, filled in when help is shown (SettingsHelp)
+
+
+class SettingsHelp(argparse.HelpFormatter):
+    """Help text of flags that set one config key each, read from the key's declaration only when
+    ``--help`` is shown (reading the declarations costs ~0.2 s, which every ``train`` would pay)."""
+
+    def _get_help_string(self, action):
+        h = action.help
+        return flag_help(h[len(SETTING):]) if isinstance(h, str) and h.startswith(SETTING) else h
 
 
 def _shown(v) -> str:

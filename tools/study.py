@@ -281,9 +281,9 @@ GRID_FLAGS = ("actors", "seeds", "robots", "tasks", "algos", "preset", "sim", "n
 
 
 def parser() -> argparse.ArgumentParser:
-    from tools.settings import flag_help  # the config keys' own help (imports the configs, torch with them)
+    from tools.settings import SETTING, SettingsHelp  # the config keys' own help (imports the configs, torch)
 
-    p = argparse.ArgumentParser(prog="study", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="study", formatter_class=SettingsHelp, description=__doc__.split("\n")[0])
     p.add_argument("study_dir", type=Path, metavar="STUDY_DIR")
     p.add_argument("--config", type=Path, help="JSON or TOML file with any of the grid settings below")
     g = p.add_argument_group("grid (default: all four actors, seed 0, iiwa, tracking, td3)")
@@ -298,7 +298,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--num-envs", type=int, help="default 16")
     s.add_argument("--device", help="default cpu")
     for flag, key in GRID_SCHEDULE.items():  # each sets one config key: its help is the key's (tools.settings)
-        s.add_argument(f"--{flag.replace('_', '-')}", type=int, help=flag_help(key))
+        s.add_argument(f"--{flag.replace('_', '-')}", type=int, help=SETTING + key)
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="train --set override (repeatable)")
     s.add_argument("--stability-episodes", type=int, help="episodes per σ of the final stability study")
     s.add_argument("--paths", type=int, help="held-out episodes whose paths are kept (default 3)")

@@ -64,7 +64,7 @@ from tools.run_dir import (
     make_out_dir,
     read_run_config,
 )
-from tools.settings import flag_help
+from tools.settings import SETTING, SettingsHelp
 from tools.trainer import build_trainer, check_device, load_actor, load_value_critic, make_config, pick_device
 
 LOGS = ("metrics.jsonl", "episodes.jsonl")
@@ -296,7 +296,9 @@ def train(trainer: TrainingLoop, cfg: RunConfig, run_dir: Path) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="train", description="Train an actor (SHAC or TD3) to track end-effector paths; every setting: train --settings.")
+    p = argparse.ArgumentParser(prog="train", formatter_class=SettingsHelp,
+                                description="Train an actor (SHAC or TD3) to track end-effector paths; "
+                                            "every setting: train --settings.")  # fmt: skip
     p.add_argument("--robot", default=None, help="registered robot name or path to a serial-arm URDF (default iiwa)")
     p.add_argument("--actor", choices=[*ACTORS, *AGNOSTIC_ACTORS], default=None,
                    help="default gt; ugt: the robot-agnostic GT (several robots: --robot iiwa,panda,ur5)")  # fmt: skip
@@ -322,7 +324,7 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--compile", action="store_true", help="torch.compile the networks (slow start; see README)")
     for flag, key in FLAG_KEYS.items():  # each sets one config key: its help is the key's (tools.settings)
-        p.add_argument(f"--{flag.replace('_', '-')}", type=int, help=flag_help(key))
+        p.add_argument(f"--{flag.replace('_', '-')}", type=int, help=SETTING + key)
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field (repeatable)")
     p.add_argument("--rerun", action="store_true", help="also write a Rerun recording into the run directory")
     p.add_argument("--settings", action="store_true",
