@@ -42,6 +42,8 @@ MODULES = [
     "envs/kinematic_env.py",  # §6 the differentiable twin
     "agents/td3.py",  # §5 TD3
     "agents/shac.py",  # §9 SHAC
+    "agents/value.py",  # §9 SHAC's critic and observation statistics
+    "agents/config.py",  # every TD3/SHAC/net setting's checks
     "agents/attention.py",  # §4 biased attention
     "tools/aggregate.py",  # §10 rliable aggregates
     "agents/checkpoint.py",  # checkpoint digest and refusals

@@ -92,7 +92,7 @@ class TrackingEnv(gym.Env):
             c.setAdditionalSearchPath(str(d))
         c.setTimeStep(self.cfg.time_step)
         c.setGravity(0, 0, self.cfg.gravity)
-        from structprior.urdf import mesh_safe_urdf  # unsafe mesh files skipped with a warning (issue 10)
+        from structprior.meshes import mesh_safe_urdf  # unsafe mesh files skipped with a warning (issue 10)
 
         with mesh_safe_urdf(self.spec_robot.urdf, self.spec_robot.package_dirs, copy_always=False) as urdf:
             self.body = c.loadURDF(str(urdf), useFixedBase=True)

@@ -16,7 +16,8 @@ from torch import nn
 
 import robots
 from agents import TD3, NetConfig, TD3Config, TwinCritic, make_actor
-from agents.shac import SHAC, RunningMeanStd, SHACConfig, _scale_grad
+from agents.shac import SHAC, SHACConfig, _scale_grad
+from agents.value import RunningMeanStd
 from envs.kinematic_env import KinematicTrackingVectorEnv
 from envs.task import make_task
 from tools.common import spec_chain_and_prior

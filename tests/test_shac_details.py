@@ -14,7 +14,8 @@ import pytest
 import torch
 from torch import nn
 
-from agents.shac import SHAC, RunningMeanStd, SHACConfig, ValueCritic, _scale_grad
+from agents.shac import SHAC, SHACConfig, _scale_grad
+from agents.value import RunningMeanStd, ValueCritic
 from structprior.errors import StructPriorError
 
 SMALL = SHACConfig(horizon=4, critic_iterations=1, critic_batches=1, critic_hidden=8, stagger=False)

@@ -87,7 +87,7 @@ def cmd_build(args: argparse.Namespace) -> int:
         print(summary(prior))
         print(f"\nwrote {printable(str(out))}")
     if rerun is not None:
-        from tools.viz import log_prior_recording
+        from tools.viz_prior import log_prior_recording
 
         with staged_output(rerun, "--rerun") as tmp:
             log_prior_recording(prior, tmp)

@@ -2,9 +2,8 @@
 
 Every recording carries a default blueprint, so it opens laid out as one would by hand:
 
-- :func:`log_prior_recording` (``structprior build --rerun``): the robot at the prior's pose
-  ``q_ref`` with the chain's joint origins and links drawn on it; D, C, S and P side by side as
-  labelled heatmaps on one colour scale (and as raw tensors in a second tab); the joint table and w.
+- :func:`tools.viz_prior.log_prior_recording` (``structprior build --rerun``): the prior, its
+  matrices and the chain on the robot.
 - :class:`TrainingRecorder` (``train --rerun``): every training scalar and every α_h in its own
   plot on the ``step`` timeline; the held-out success, RMSE and max deviation beside the DLS
   controller's line on the same targets; each layer/head's B_h; each evaluation's rollout
@@ -36,9 +35,7 @@ import rerun.urdf as rru  # noqa: E402
 import torch  # noqa: E402
 
 import robots  # noqa: E402
-from structprior.prior import StructuralPrior  # noqa: E402
-from structprior.urdf import mesh_safe_urdf  # noqa: E402
-from tools.common import resolve_robot  # noqa: E402
+from structprior.meshes import mesh_safe_urdf  # noqa: E402
 
 MATRICES = {"D": "path distance", "C": "range coupling", "S": "symmetry", "P": "P = C − D + S"}
 CONTROL = "control_step"  # the timeline on which rollouts play
@@ -63,7 +60,7 @@ def open_recording(path: str | Path, name: str, blueprint: rrb.Blueprint | None 
 def log_urdf(rec: rr.RecordingStream, urdf: Path, package_dirs: tuple[Path, ...] = ()) -> rru.UrdfTree:
     """Log the robot's visual model once (static) and return its tree for joint transforms.
 
-    What is logged is the copy :func:`structprior.urdf.mesh_safe_urdf` makes: no ``<collision>``
+    What is logged is the copy :func:`structprior.meshes.mesh_safe_urdf` makes: no ``<collision>``
     elements (collision meshes z-fight with the visual ones and double the recording's size), and
     only mesh files inside the URDF's folder or its package folders, as absolute paths; one warning
     line names any other (``../../etc/passwd``, ``/dev/zero``, a link out of the tree), never read.
@@ -141,66 +138,6 @@ def log_matrix(rec: rr.RecordingStream, path: str, m: np.ndarray, vmax: float | 
 def matrix_view(origin: str, name: str) -> rrb.TensorView:
     return rrb.TensorView(origin=origin, name=name, slice_selection=ROW_I_COL_J, view_fit="FillKeepAspectRatio",
                           scalar_mapping=rrb.TensorScalarMapping(colormap="turbo"))
-
-
-# --- the prior ---------------------------------------------------------------------------------------
-def prior_blueprint(prior: StructuralPrior) -> rrb.Blueprint:
-    heat = [rrb.Spatial2DView(origin=f"prior/heatmap/{k}", name=f"{k}: {t}") for k, t in MATRICES.items()]
-    raw = [matrix_view(f"prior/{k}", f"{k} (tensor)") for k in MATRICES]
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            robot_view("robot and chain at q_ref", prior.workspace_scale, ["+ /**", "- /prior/**"]),
-            rrb.Vertical(
-                rrb.Tabs(rrb.Grid(*heat, name="heatmaps"), rrb.Grid(*raw, name="tensors")),
-                rrb.Horizontal(
-                    rrb.TextDocumentView(origin="prior/joints", name="joints"),
-                    rrb.BarChartView(origin="prior/w", name="node weights w"),
-                ),
-                row_shares=[3, 1],
-            ),
-            column_shares=[2, 3],
-        ),
-        rrb.TimePanel(state="collapsed"),
-        rrb.SelectionPanel(state="collapsed"),
-        rrb.BlueprintPanel(state="collapsed"),
-    )
-
-
-def log_prior_recording(prior: StructuralPrior, path: str | Path) -> None:
-    """`structprior build ... --rerun PRIOR.rrd`."""
-    rec = open_recording(path, "prior", prior_blueprint(prior))
-    names = prior.joint_names
-    rec.log("prior/joints", rr.TextDocument(_joint_table(prior), media_type="text/markdown"), static=True)
-    vmax = max(float(np.abs(getattr(prior, k)).max()) for k in MATRICES) or 1.0
-    for key, title in MATRICES.items():
-        m = getattr(prior, key)
-        log_matrix(rec, f"prior/{key}", m, vmax, static=True)
-        png = heatmap_png(m, names, f"{key}: {title}", vmax)
-        rec.log(f"prior/heatmap/{key}", rr.EncodedImage(contents=png, media_type="image/png"), static=True)
-    rec.log("prior/w", rr.BarChart(prior.w), static=True)
-    urdf = Path(prior.source.get("urdf", ""))
-    frame = prior.source.get("base") or "world"
-    if urdf.is_file():
-        spec, _ = resolve_robot(str(urdf))  # the registry's spec when the URDF is a registered robot's
-        tree = log_urdf(rec, urdf, spec.package_dirs if spec else robots.find_package_dirs(urdf))
-        log_pose(rec, tree, names, prior.source.get("q_ref", np.zeros(prior.n)))  # the chain was measured at q_ref: show the arm there
-    origins = prior.origins
-    on_base = rr.CoordinateFrame(frame)
-    rec.log("chain/joint_origins", rr.Points3D(origins[:-1], labels=list(names), radii=0.015,
-                                               colors=COLORS["chain"]), on_base, static=True)
-    rec.log("chain/ee", rr.Points3D(origins[-1:], labels=[prior.source.get("ee", "ee")], radii=0.015),
-            on_base, static=True)
-    rec.log("chain/links", rr.LineStrips3D([origins], radii=0.004, colors=COLORS["chain"]), on_base, static=True)
-    rec.flush()
-    del rec
-
-
-def _joint_table(prior: StructuralPrior) -> str:
-    rows = [
-        f"| {i + 1} | {n} | {prior.joint_types[i]} | {prior.r[i]:.1f} | {prior.l[i] * 1000:.1f} | {prior.w[i]:.2f} |"
-        for i, n in enumerate(prior.joint_names)
-    ]
-    return "| # | joint | type | r ° | l mm | w |\n|---|---|---|---|---|---|\n" + "\n".join(rows)
 
 
 # --- GT internals ------------------------------------------------------------------------------------
