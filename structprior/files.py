@@ -79,6 +79,28 @@ def check_distinct_outputs(**outputs: str | Path | None) -> None:
         seen[key] = flag
 
 
+def make_folder(path: Path, what: str, fix: str) -> None:
+    """Create the folder ``path`` (and its parents), or raise one line: ``what`` names it, ``fix`` says
+    what to do. A file on the way, a dangling symlink or a non-folder there is named as such."""
+    for parent in reversed(path.absolute().parents):  # a file on the way: name it, not ENOTDIR
+        if parent.exists() and not parent.is_dir():
+            raise StructPriorError(f"{what} lies under {parent}, which is a file, not a folder")
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        st = None
+        if os.path.islink(path):
+            raise StructPriorError(f"{what} is a symlink to nothing; {fix}") from None
+    except OSError as exc:
+        raise StructPriorError(f"{what}: cannot use it ({exc.strerror}); {fix}") from None
+    if st is not None and not stat.S_ISDIR(st.st_mode):
+        raise StructPriorError(f"{what} is {_kind(st.st_mode)}; it must be a folder: {fix}")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StructPriorError(f"cannot create {what}: {exc.strerror}; {fix}") from None
+
+
 def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> None:
     """Call ``write(fh)`` on a temp file in the same folder, fsync it, then rename over ``path``.
 

@@ -68,8 +68,8 @@ def test_several_arms_get_an_env_each_at_least():
 def test_a_td3_flag_on_the_default_names_the_way_to_td3(capsys):
     err = one_line_error(capsys, train_main, ["--warmup", "100", "--out", "/nonexistent/never"])
     assert err.endswith(
-        "--warmup is a TD3 setting and preset track trains SHAC (for TD3 add --algo td3); "
-        "SHAC's are shac.* (--set shac.horizon=32)"
+        "--warmup is a TD3 setting, which SHAC does not read; preset track trains SHAC (for TD3 add --algo td3); "
+        "SHAC's settings are shac.* (train --settings lists them)"
     )
 
 

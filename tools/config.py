@@ -37,7 +37,7 @@ from pathlib import Path
 from agents.actors import ACTORS, AGNOSTIC_ACTORS
 from agents.config import COUNT, NetConfig, Range, SHACConfig, TD3Config, build_dataclass, check_fields
 from envs.task import TaskConfig, configure, make_task
-from structprior.errors import StructPriorError
+from structprior.errors import StructPriorError, printable
 from structprior.prior import PRESETS as PRIOR_PRESETS
 
 SIMS = ("pybullet", "kinematic")
@@ -240,14 +240,15 @@ def split_overrides(overrides: dict) -> tuple[dict, dict[str, dict], dict]:
     return run, sections, robot
 
 
-def parse_sets(items: list[str]) -> dict:
+def parse_sets(items, where: str = "--set") -> dict:
     """``--set actor_lr=1e-3 --set task.w_goal=0.5 --set robot.home=[...]``: any config field, JSON-typed
-    (a value that is not JSON stays a string; the config's own checks then name what it must be)."""
+    (a value that is not JSON stays a string; the config's own checks then name what it must be).
+    ``where`` names the source in errors (a study file's ``set`` list takes the same items)."""
     out = {}
     for item in items or []:
-        key, sep, value = item.partition("=")
+        key, sep, value = str(item).partition("=")
         if not sep or not key.strip():
-            raise StructPriorError(f"--set takes KEY=VALUE, got '{item}'")
+            raise StructPriorError(f"{where} takes KEY=VALUE items, got '{printable(str(item), 80)}'")
         try:
             out[key.strip()] = json.loads(value)
         except (json.JSONDecodeError, RecursionError):

@@ -17,6 +17,7 @@ from agents.actors import AGNOSTIC_ACTORS
 from agents.checkpoint import CHECKPOINT_NAME, LOCK_NAME, first_line, is_leftover, load_checkpoint
 from envs.task import observation_layout
 from structprior.errors import StructPriorError
+from structprior.files import make_folder
 from tools.config import PRESETS, RunConfig
 
 # what `train` writes into a run directory (one holding only these may be reused: claim_new_run)
@@ -41,23 +42,7 @@ def _kind(mode: int) -> str:
 
 def make_out_dir(run_dir: Path) -> None:
     """Create ``--out`` (a directory), or say in one line why it cannot be one."""
-    for parent in reversed(run_dir.absolute().parents):  # a file on the way: name it, not ENOTDIR
-        if parent.exists() and not parent.is_dir():
-            raise StructPriorError(f"--out {run_dir} lies under {parent}, which is a file, not a folder")
-    try:
-        st = os.stat(run_dir)
-    except FileNotFoundError:
-        st = None
-        if os.path.islink(run_dir):
-            raise StructPriorError(f"--out {run_dir} is a symlink to nothing; give a directory path") from None
-    except OSError as exc:
-        raise StructPriorError(f"--out {run_dir}: cannot use it ({exc.strerror}); give a directory path") from None
-    if st is not None and not stat.S_ISDIR(st.st_mode):
-        raise StructPriorError(f"--out {run_dir} is {_kind(st.st_mode)}; a run directory is a folder: pick another")
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise StructPriorError(f"cannot create run directory {run_dir}: {exc.strerror}; pick another --out") from None
+    make_folder(run_dir, f"--out {run_dir}", "pick another --out")
 
 
 def claim_new_run(run_dir: Path) -> None:

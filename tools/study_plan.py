@@ -164,16 +164,9 @@ def _sets(v, where: str) -> dict:
                                        "config value (a number, string, boolean or list of them)") from None  # fmt: skip
         return {str(k): x for k, x in v.items()}
     if isinstance(v, list | tuple):
-        out = {}
-        for item in v:
-            key, sep, value = str(item).partition("=")
-            if not sep or not key.strip():
-                raise StructPriorError(f"{where}: set takes KEY=VALUE items, got '{printable(str(item), 80)}'")
-            try:
-                out[key.strip()] = json.loads(value)
-            except (json.JSONDecodeError, RecursionError):
-                out[key.strip()] = value
-        return out
+        from tools.config import parse_sets  # the driver's side (imports torch)
+
+        return parse_sets(v, f"{where}: set")
     raise StructPriorError(f"{where}: set must be a table or a list of KEY=VALUE, got {type(v).__name__}")
 
 

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from structprior.errors import StructPriorError, printable
-from structprior.files import atomic_write_text
+from structprior.files import atomic_write_text, make_folder
 from tools import reaper
 from tools.study_plan import ROOT, STOP_FILE, Trial, read_eval, trial_done
 
@@ -111,13 +111,7 @@ def _stop_asked(stop: Path, session: str) -> bool:
 def _start_run(run_dir: Path, config: dict) -> None:
     """A new trial's run directory with its config.json (as ``train --out`` would make them); an
     existing run is left as it is."""
-    if os.path.lexists(run_dir) and not run_dir.is_dir():  # (the worker stays small: no tools.run_dir here)
-        kind = "a regular file" if run_dir.is_file() else "not a folder"
-        raise StructPriorError(f"{run_dir} is {kind}; a trial's run directory is a folder: move it away")
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise StructPriorError(f"cannot create {run_dir}: {exc.strerror}; check the study folder") from None
+    make_folder(run_dir, f"trial run directory {run_dir}", "move it away or pick another study folder")
     if not os.path.lexists(run_dir / "config.json"):
         atomic_write_text(run_dir / "config.json", json.dumps(config, indent=1))
 

@@ -54,7 +54,6 @@ from tools.config import (
     SIMS,
     RunConfig,
     parse_sets,
-    split_overrides,
 )
 from tools.run_dir import (
     check_init_source,
@@ -71,7 +70,6 @@ LOGS = ("metrics.jsonl", "episodes.jsonl")
 # options that make a run's config; --resume takes its config from config.json instead
 CONFIG_FLAGS = ("preset", "task", "seed", "out", "sim", "num_envs", "updates_per_step", "warmup", "batch_size",
                 "eval_every", "eval_episodes", "checkpoint_every", "set", "compile", "algo", "init_from")  # fmt: skip
-TD3_FLAGS = ("updates_per_step", "warmup", "batch_size")  # settings SHAC does not have (it has shac.*)
 
 
 # the flags that set one config key each (the rest of a new run's config: tools.trainer.make_config)
@@ -103,21 +101,13 @@ def new_config(args) -> RunConfig:
     source = init_source(args) if args.init_from is not None else None
     args.robot, args.actor = args.robot or "iiwa", args.actor or "gt"
     name = args.preset or DEFAULT_PRESET
-    algo = args.algo or PRESETS[name].algo
     sets = parse_sets(args.set)
-    if algo == "shac":  # TD3's settings would be accepted and ignored: refused, in the words of their flags
-        td3_only = [f"--{f.replace('_', '-')}" for f in TD3_FLAGS if getattr(args, f) is not None]
-        if td3_only:
-            why = "" if args.algo else f" and preset {name} trains SHAC (for TD3 add --algo td3)"
-            raise StructPriorError(f"{td3_only[0]} is a TD3 setting{why}; SHAC's are shac.* (--set shac.horizon=32)")
-        ignored = sorted(split_overrides(sets)[1]["td3"])
-        if ignored:
-            raise StructPriorError(f"--set {ignored[0]} is a TD3 setting (td3.{ignored[0]}), which SHAC does not "
-                                   f"read; SHAC's are shac.* (--set shac.{ignored[0]}=... where it has one)")  # fmt: skip
     over = {key: getattr(args, flag) for flag, key in FLAG_KEYS.items() if getattr(args, flag) is not None}
+    flags = {key: f"--{flag.replace('_', '-')}" for flag, key in FLAG_KEYS.items() if key in over}
+    said = {key: f"--set {key}" for key in sets} | flags  # how the user named each override, for errors
     cfg = make_config(args.robot, args.actor, preset_name=name, algo=args.algo, task=args.task, sim=args.sim,
                       num_envs=args.num_envs, device=args.device or "auto", compile=args.compile,
-                      overrides=over | sets)  # fmt: skip
+                      overrides=over | sets, said=said)  # fmt: skip
     if source is not None:
         cfg = replace(cfg, init_from=check_init_source(args.init_from, *source, cfg))
     return cfg

@@ -78,22 +78,33 @@ def check_device(device: str) -> None:
         raise StructPriorError(f"device {device} asked for, but this torch sees no CUDA device; use cpu")
 
 
+def refuse_td3_settings(overrides: dict, said: dict, shac_preset: str | None) -> None:
+    """SHAC reads none of td3.*: one given would be accepted and ignored, so it is refused, named as
+    its source said it (``said``); ``shac_preset`` names the preset that chose SHAC, if one did."""
+    td3 = [k for k in overrides if split_overrides({k: None})[1]["td3"]]
+    if td3:
+        name = said.get(td3[0], td3[0])
+        why = f"; preset {shac_preset} trains SHAC (for TD3 add --algo td3)" if shac_preset else ""
+        raise StructPriorError(f"{name} is a TD3 setting, which SHAC does not read{why}; SHAC's settings are "
+                               "shac.* (train --settings lists them)")  # fmt: skip
+
+
 def make_config(robot: str = "iiwa", actor: str = "gt", *, preset_name: str | None = None, algo: str | None = None,
                 task: str | None = None, sim: str | None = None, num_envs: int | None = None, device: str = "auto",
-                compile: bool = False, overrides: dict | None = None) -> RunConfig:  # fmt: skip
+                compile: bool = False, overrides: dict | None = None, said: dict | None = None) -> RunConfig:  # fmt: skip
     """A new run's whole config, checked and resolved (robot spec pinned by sha256, prior preset
     fixed), before any file is touched: the preset (default ``DEFAULT_PRESET``), what choosing SHAC,
     the simulator and several arms imply where not given, then ``overrides`` — any config key, bare
     or dotted, as ``--set`` takes them (``total_steps``, ``td3.batch_size``, ``robot.home``, …).
-    ``train`` and ``study`` both make their runs' configs here."""
+    ``said`` maps an override's key to the words its source used (``{"td3.batch_size": "--batch-size"}``),
+    for errors. ``train`` and ``study`` both make their runs' configs here."""
     name = preset_name or DEFAULT_PRESET
     if name not in PRESETS:
         raise StructPriorError(f"unknown preset '{name}'; known: {', '.join(PRESETS)}")
     base, overrides = PRESETS[name], dict(overrides or {})
-    algo = algo or base.algo
-    if algo == "shac" and (td3 := sorted(split_overrides(overrides)[1]["td3"])):
-        raise StructPriorError(f"{td3[0]} is a TD3 setting (td3.{td3[0]}), which SHAC does not read; "
-                               f"SHAC's are shac.* (shac.{td3[0]} where it has one)")  # fmt: skip
+    algo_given, algo = algo is not None, algo or base.algo
+    if algo == "shac":
+        refuse_td3_settings(overrides, said or {}, None if algo_given else name)
     over = {"robot": robot, "actor": actor, "device": pick_device(device), "algo": algo}
     if algo == "shac" and base.algo != "shac":  # SHAC on a TD3 preset: its schedule (tools.config)
         over |= SHAC_ON_TD3
