@@ -3,17 +3,19 @@
 
 Every config checks itself when it is made (``__post_init__``), whatever made it: a preset, a
 ``--set`` override, or a ``config.json`` read back on resume (hand-edited files are untrusted too).
-:func:`check_fields` is the one checker: each field must have the type of its default (an integral
-float such as ``1e5`` becomes an int) and lie in its :class:`Range`. The run presets that combine
-these with a task and a robot live in ``tools.config``.
+A setting is declared once, as a field made by :func:`setting`: its type, default, allowed values
+(a :class:`Range` or a tuple of choices) and, as the comment on its line, its one line of help
+(read by ``tools.settings``). :func:`check_fields` is the one checker: each field must have the type
+of its default (an integral float such as ``1e5`` becomes an int) and be one of its allowed values.
+The run presets that combine these with a task and a robot live in ``tools.config``.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 
-from structprior.errors import StructPriorError
+from structprior.errors import StructPriorError, printable
 
 
 def build_dataclass(cls, d: dict):
@@ -76,18 +78,36 @@ def coerce(value, kind: type, name: str):
     return float(value)
 
 
-def check_fields(obj, ranges: dict[str, Range], prefix: str = "") -> None:
+def setting(default, allowed: Range | tuple | str | None = None):
+    """A config field: ``default`` and its ``allowed`` values — a :class:`Range`, a tuple of choices, or
+    a sentence where ``__post_init__`` checks the value itself. Its help is the comment on its line."""
+    return field(default=default, metadata={"allowed": allowed})
+
+
+def allowed_values(cls) -> dict:
+    """Field name → what :func:`setting` declared it allows (fields declared without one are left out)."""
+    return {f.name: f.metadata["allowed"] for f in fields(cls) if f.metadata.get("allowed") is not None}
+
+
+def ranges(cls) -> dict[str, Range]:
+    return {k: v for k, v in allowed_values(cls).items() if isinstance(v, Range)}
+
+
+def check_fields(obj, prefix: str = "") -> None:
     """Type-check (and coerce, in place) every field of the frozen dataclass ``obj`` that has a
-    bool/int/float/str default, then check ``ranges``; raise one line naming ``prefix + field``."""
+    bool/int/float/str default, then check what its :func:`setting` allows; raise one line naming
+    ``prefix + field``."""
     for f in fields(obj):
         kind = type(f.default)
         if kind not in (bool, int, float, str):
             continue
         name = prefix + f.name
         value = coerce(getattr(obj, f.name), kind, name)
-        rule = ranges.get(f.name)
-        if rule is not None and not rule.holds(value):
+        rule = f.metadata.get("allowed")
+        if isinstance(rule, Range) and not rule.holds(value):
             raise StructPriorError(f"{name} must be {rule.text()}, got {value!r}")
+        if isinstance(rule, tuple) and value not in rule:
+            raise StructPriorError(f"unknown {name} '{printable(str(value), 80)}'; known: {', '.join(rule)}")
         object.__setattr__(obj, f.name, value)  # frozen: the coerced value replaces the given one
 
 
@@ -99,19 +119,18 @@ DEPTH = Range(1, 64)
 class NetConfig:
     """Table 1 sizes."""
 
-    mlp_hidden: int = 256  # width of the MLP actor's hidden layers
-    gnn_hidden: int = 64  # d_g, the GNN actor's node feature width
-    gnn_layers: int = 2  # message-passing layers of the GNN actor
-    d_model: int = 128  # token width of the Transformer and GT actors
-    heads: int = 4  # attention heads H (d_model must be a multiple)
-    ff_dim: int = 256  # feed-forward width inside each attention layer
-    layers: int = 2  # attention layers of the Transformer and GT actors
-    head_hidden: int = 256  # width of the action head after the attention layers
-    critic_hidden: int = 256  # width of TD3's twin Q critics
+    mlp_hidden: int = setting(256, WIDTH)  # width of the MLP actor's hidden layers
+    gnn_hidden: int = setting(64, WIDTH)  # d_g, the GNN actor's node feature width
+    gnn_layers: int = setting(2, DEPTH)  # message-passing layers of the GNN actor
+    d_model: int = setting(128, WIDTH)  # token width of the Transformer and GT actors
+    heads: int = setting(4, WIDTH)  # attention heads H (d_model must be a multiple)
+    ff_dim: int = setting(256, WIDTH)  # feed-forward width inside each attention layer
+    layers: int = setting(2, DEPTH)  # attention layers of the Transformer and GT actors
+    head_hidden: int = setting(256, WIDTH)  # width of the action head after the attention layers
+    critic_hidden: int = setting(256, WIDTH)  # width of TD3's twin Q critics
 
     def __post_init__(self):
-        depth = {"gnn_layers", "layers"}
-        check_fields(self, {f.name: DEPTH if f.name in depth else WIDTH for f in fields(self)}, "net.")
+        check_fields(self, "net.")
         if self.d_model % self.heads:
             raise StructPriorError(
                 f"net.d_model ({self.d_model}) must be a multiple of net.heads ({self.heads}): "
@@ -123,49 +142,30 @@ class NetConfig:
 class TD3Config:
     """Table 2 (method §5)."""
 
-    warmup_steps: int = 25_000  # uniform-random actions before the first update
-    batch_size: int = 512  # transitions per update
-    buffer_size: int = 500_000  # replay buffer capacity, transitions
-    actor_lr: float = 1e-5  # Adam learning rate of the actor
-    critic_lr: float = 1e-5  # Adam learning rate of the critics
-    gamma: float = 0.99  # discount γ
-    tau: float = 0.003  # τ of the target networks' soft update
-    policy_delay: int = 2  # critic updates per actor update d
-    exploration_noise: float = 0.1  # σ of the Gaussian exploration noise, × a_max
-    policy_noise: float = 0.2  # σ of the target-policy smoothing noise, × a_max
-    noise_clip: float = 0.5  # c, the smoothing noise's clip, × a_max
-    action_reg: float = 0.001  # λ of the actor loss's action penalty λ mean((π/a_max)²)
-    preact_reg: float = 0.0  # λ_u, on the pre-tanh output u² (ours; 0 = the paper's loss)
-    grad_clip: float = 1.0  # max gradient norm of each update
-    train_every: int = 1  # env steps per update round (PyBullet)
-    updates_per_round: int = 1  # updates per round; with the kinematic twin: per vector step
+    warmup_steps: int = setting(25_000, Range(0, 10**12))  # uniform-random actions before the first update
+    batch_size: int = setting(512, Range(1, 2**20))  # transitions per update
+    buffer_size: int = setting(500_000, Range(1, 10**9))  # replay buffer capacity, transitions
+    actor_lr: float = setting(1e-5, Range(0, 1, lo_open=True))  # Adam learning rate of the actor
+    critic_lr: float = setting(1e-5, Range(0, 1, lo_open=True))  # Adam learning rate of the critics
+    gamma: float = setting(0.99, Range(0, 1))  # discount γ
+    tau: float = setting(0.003, Range(0, 1, lo_open=True))  # τ of the target networks' soft update
+    policy_delay: int = setting(2, COUNT)  # critic updates per actor update d
+    exploration_noise: float = setting(0.1, NON_NEGATIVE)  # σ of the Gaussian exploration noise, × a_max
+    policy_noise: float = setting(0.2, NON_NEGATIVE)  # σ of the target-policy smoothing noise, × a_max
+    noise_clip: float = setting(0.5, NON_NEGATIVE)  # c, the smoothing noise's clip, × a_max
+    action_reg: float = setting(0.001, NON_NEGATIVE)  # λ of the actor loss's action penalty λ mean((π/a_max)²)
+    preact_reg: float = setting(0.0, NON_NEGATIVE)  # λ_u, on the pre-tanh output u² (ours; 0 = the paper's loss)
+    grad_clip: float = setting(1.0, POSITIVE)  # max gradient norm of each update
+    train_every: int = setting(1, COUNT)  # env steps per update round (PyBullet)
+    updates_per_round: int = setting(1, Range(1, 10**4))  # updates per round; with the kinematic twin: per vector step
     # transitions after the warm-up in which only the critics learn (ours; 0 = the paper's): an actor
     # started from another run (train --init-from) is otherwise first moved by an unfitted critic
-    critic_warmup_steps: int = 0
+    critic_warmup_steps: int = setting(0, Range(0, 10**12))
 
     def __post_init__(self):
-        check_fields(self, TD3_RANGES, "td3.")
+        check_fields(self, "td3.")
 
 
-TD3_RANGES = {
-    "warmup_steps": Range(0, 10**12),
-    "batch_size": Range(1, 2**20),
-    "buffer_size": Range(1, 10**9),
-    "actor_lr": Range(0, 1, lo_open=True),
-    "critic_lr": Range(0, 1, lo_open=True),
-    "gamma": Range(0, 1),
-    "tau": Range(0, 1, lo_open=True),
-    "policy_delay": COUNT,
-    "exploration_noise": NON_NEGATIVE,
-    "policy_noise": NON_NEGATIVE,
-    "noise_clip": NON_NEGATIVE,
-    "action_reg": NON_NEGATIVE,
-    "preact_reg": NON_NEGATIVE,
-    "grad_clip": POSITIVE,
-    "train_every": COUNT,
-    "updates_per_round": Range(1, 10**4),
-    "critic_warmup_steps": Range(0, 10**12),
-}
 
 
 @dataclass(frozen=True)
@@ -174,35 +174,39 @@ class SHACConfig:
     the paper's value (DiffRL's Ant config) in brackets where it differs or is ours."""
 
     # the window and its return
-    horizon: int = 16  # h, steps per window [32]
-    gamma: float = 0.99  # discount γ [0.99]
-    reward_scale: float = 1.0  # r ← this · r in both losses [1]
+    horizon: int = setting(16, Range(1, 10**5))  # h, steps per window [32]
+    gamma: float = setting(0.99, Range(0, 1))  # discount γ [0.99]
+    reward_scale: float = setting(1.0, POSITIVE)  # r ← this · r in both losses [1]
     # optimisation (Adam for both networks)
-    actor_lr: float = 5e-4  # start of the linear decay [2e-3]
-    critic_lr: float = 2e-3  # start of the linear decay [2e-3]
-    lr_final: float = 1e-5  # both rates decay linearly to this (learn's progress or lr_decay_windows) [1e-5]
-    lr_decay_windows: int = 0  # learn calls of the decay when learn gets no progress; 0 = constant [max_epochs]
-    betas: tuple = (0.7, 0.95)  # Adam β₁, β₂ [(0.7, 0.95)]
-    grad_clip: float = 1.0  # max gradient norm of L_π and of L_V [1.0]
+    actor_lr: float = setting(5e-4, Range(0, 1, lo_open=True))  # start of the linear decay [2e-3]
+    critic_lr: float = setting(2e-3, Range(0, 1, lo_open=True))  # start of the linear decay [2e-3]
+    # both rates decay linearly to this (learn's progress or lr_decay_windows) [1e-5]
+    lr_final: float = setting(1e-5, Range(0, 1, lo_open=True))
+    # learn calls of the decay when learn gets no progress; 0 = constant [max_epochs]
+    lr_decay_windows: int = setting(0, Range(0, 10**12))
+    betas: tuple = setting((0.7, 0.95), "two numbers in [0, 1)")  # Adam β₁, β₂ [(0.7, 0.95)]
+    grad_clip: float = setting(1.0, POSITIVE)  # max gradient norm of L_π and of L_V [1.0]
     # the critic V(s)
-    lam: float = 0.95  # λ of the TD(λ) targets [0.95]
-    critic_iterations: int = 8  # passes over the window's data per fit [16]
-    critic_batches: int = 4  # minibatches per pass, of h·E / this samples each [4]
-    critic_hidden: int = 128  # width of its 2 hidden layers (Linear → LayerNorm → ELU) [64, 64]
-    target_alpha: float = 0.2  # α of θ' ← α θ' + (1 − α) θ, the share of the old target kept [0.2]
+    lam: float = setting(0.95, Range(0, 1))  # λ of the TD(λ) targets [0.95]
+    critic_iterations: int = setting(8, Range(0, 10**4))  # passes over the window's data per fit [16]
+    critic_batches: int = setting(4, COUNT)  # minibatches per pass, of h·E / this samples each [4]
+    # width of its 2 hidden layers (Linear → LayerNorm → ELU) [64, 64]
+    critic_hidden: int = setting(128, Range(1, 8192))
+    # α of θ' ← α θ' + (1 − α) θ, the share of the old target kept [0.2]
+    target_alpha: float = setting(0.2, Range(0, 1))
     obs_norm: bool = True  # the critic reads (s − mean) / std, running statistics [obs_rms: True]
     # exploration and regularisation of the deterministic, tanh-bounded actors (ours)
-    noise_std: float = 0.2  # σ of a = a_max tanh(u + σε) in the window [the paper's actor is Gaussian]
-    preact_reg: float = 0.01  # λ_u of λ_u mean(u²) added to L_π, as TD3's (method §5) [none]
+    noise_std: float = setting(0.2, NON_NEGATIVE)  # σ of a = a_max tanh(u + σε) in the window [paper: a Gaussian actor]
+    preact_reg: float = setting(0.01, NON_NEGATIVE)  # λ_u of λ_u mean(u²) added to L_π, as TD3's (§5) [none]
     # gradient paths and env handling (ours; SHAC's choice in brackets)
-    bootstrap_grad: float = 1.0  # scale of the gradient through V'(s_end) into the actions [1]
+    bootstrap_grad: float = setting(1.0, Range(0, 1))  # scale of the gradient through V'(s_end) into the actions [1]
     policy_feedback_grad: bool = False  # also backpropagate through the actor's input s_t [true]
     stagger: bool = True  # desynchronise the envs' episodes at the first window (SHAC.stagger) [no]
     # implementation (the same gradient either way, up to float rounding)
     batched_actor_grad: bool = True  # the actor's backward once over the window's h·E states (_backward_batched)
 
     def __post_init__(self):
-        check_fields(self, SHAC_RANGES, "shac.")
+        check_fields(self, "shac.")
         b = self.betas
         if not (isinstance(b, tuple | list) and len(b) == 2 and all(isinstance(x, int | float) for x in b)):
             raise StructPriorError(f"shac.betas must be two numbers in [0, 1), got {b!r}")
@@ -221,23 +225,4 @@ class SHACConfig:
         return build_dataclass(cls, d)
 
 
-SHAC_RANGES = {
-    "horizon": Range(1, 10**5),
-    "gamma": Range(0, 1),
-    "lam": Range(0, 1),
-    "actor_lr": Range(0, 1, lo_open=True),
-    "critic_lr": Range(0, 1, lo_open=True),
-    "lr_final": Range(0, 1, lo_open=True),
-    "lr_decay_windows": Range(0, 10**12),
-    "grad_clip": POSITIVE,
-    "critic_iterations": Range(0, 10**4),
-    "critic_batches": COUNT,
-    "critic_hidden": Range(1, 8192),
-    "target_alpha": Range(0, 1),
-    "reward_scale": POSITIVE,
-    "noise_std": NON_NEGATIVE,
-    "preact_reg": NON_NEGATIVE,
-    "bootstrap_grad": Range(0, 1),
-}
-_FLAGS = {"betas", "obs_norm", "stagger", "policy_feedback_grad", "batched_actor_grad"}
-assert set(SHAC_RANGES) | _FLAGS == {f.name for f in fields(SHACConfig)}, "every number needs a range"
+TD3_RANGES, SHAC_RANGES = ranges(TD3Config), ranges(SHACConfig)

@@ -270,7 +270,8 @@ class TrainingLoop:
         if self.step < start:
             eta, shown = "after the warm-up", "warm-up"
         else:
-            eta, shown = (f"{(total - self.step) / rate / 60:.1f} min", f"{rate:.0f} step/s") if rate else ("?", "—")
+            left = max(total - self.step, 0)  # SHAC ends at its window's end, a little past total
+            eta, shown = (f"{left / rate / 60:.1f} min", f"{rate:.0f} step/s") if rate else ("?", "—")
         evals = "  ".join(f"{k} {v:.3g}" for k, v in self.last_eval.items())
         print(f"{self.cfg.actor}: step {self.step}/{total}  {shown}  ETA {eta}  {evals}", flush=True)
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -33,30 +33,39 @@ from structprior.layout import ObsField, ObsLayout
 TARGET_BATCH = 256  # FK samples per target-sampling round
 
 
+def rule(default, kind: str, low: float = -math.inf, high: float = math.inf):
+    """A task field: ``default`` and its rule — ``kind`` "int" (an integer in [low, high]), "real" (a
+    finite number in [low, high]), "positive" (a finite number in (low, high]) or "bool". Its help is
+    the comment on its line."""
+    return field(default=default, metadata={"rule": (kind, low, high)})
+
+
 @dataclass(frozen=True)
 class TaskConfig:
     """Every constant of the task; the defaults are the paper's (method §6)."""
 
-    variant: str = "paper"  # which observation and reward: see VARIANT_FIELDS / reward_terms
-    time_step: float = 1.0 / 240.0  # s, PyBullet physics step
-    physics_steps: int = 10  # per control step → 24 Hz control
-    episode_steps: int = 200  # control steps per episode (then truncated)
-    reference_horizon: int = 200  # T of p_ref(t) = p_0 + min(t/T, 1)(g − p_0)
-    success_threshold: float = 0.05  # m: success is coming this close to g
-    w_goal: float = 0.3  # weight of r_goal (reaching g)
-    w_track: float = 0.4  # weight of r_track (following p_ref)
-    w_success: float = 0.3  # weight of r_success (within success_threshold of g)
-    w_track_lin: float = 0.0  # tracking variant: linear tracking penalty r_track_lin = −e / track_lin_scale
-    w_smooth: float = 0.0  # tracking variant: action continuity r_smooth = −||a − a_prev||² / (N a_max²)
-    goal_exp_scale: float = 10.0  # k of r_goal = −tanh(d) + exp(−k d), d = ||p_ee − g||
-    track_exp_scale: float = 5.0  # k of r_track = exp(−k e), e = ||p_ee − p_ref||
-    track_lin_scale: float = 0.1  # m, the scale of r_track_lin
-    default_force: float = 150.0  # N·m when the URDF gives no effort
-    gravity: float = -9.81  # m/s², PyBullet's z gravity
-    init_noise_std: float = 0.0  # σ_q of the initial joint perturbation (stability study), rad
-    terminate_on_success: bool = False  # end the episode (terminated) on success
-    min_target_distance: float = 0.10  # m from the home end-effector position (ours: no trivial episodes)
-    max_target_tries: int = 20000  # FK samples before the target box is declared unreachable
+    variant: str = "paper"  # the task's observation and reward: paper (the paper's, verbatim) or tracking (method §6)
+    time_step: float = rule(1.0 / 240.0, "positive", 0.0, 1.0)  # s, PyBullet physics step
+    physics_steps: int = rule(10, "int", 1, 10_000)  # per control step → 24 Hz control
+    episode_steps: int = rule(200, "int", 1, 10**7)  # control steps per episode (then truncated)
+    reference_horizon: int = rule(200, "int", 1, 10**7)  # T of p_ref(t) = p_0 + min(t/T, 1)(g − p_0)
+    success_threshold: float = rule(0.05, "positive", 0.0)  # m: success is coming this close to g
+    w_goal: float = rule(0.3, "real")  # weight of r_goal (reaching g)
+    w_track: float = rule(0.4, "real")  # weight of r_track (following p_ref)
+    w_success: float = rule(0.3, "real")  # weight of r_success (within success_threshold of g)
+    # tracking variant: linear tracking penalty r_track_lin = −e / track_lin_scale
+    w_track_lin: float = rule(0.0, "real")
+    w_smooth: float = rule(0.0, "real")  # tracking variant: action continuity r_smooth = −||a − a_prev||² / (N a_max²)
+    goal_exp_scale: float = rule(10.0, "real", 0.0)  # k of r_goal = −tanh(d) + exp(−k d), d = ||p_ee − g||
+    track_exp_scale: float = rule(5.0, "real", 0.0)  # k of r_track = exp(−k e), e = ||p_ee − p_ref||
+    track_lin_scale: float = rule(0.1, "positive", 0.0)  # m, the scale of r_track_lin
+    default_force: float = rule(150.0, "positive", 0.0)  # N·m when the URDF gives no effort
+    gravity: float = rule(-9.81, "real")  # m/s², PyBullet's z gravity
+    init_noise_std: float = rule(0.0, "real", 0.0)  # σ_q of the initial joint perturbation (stability study), rad
+    terminate_on_success: bool = rule(False, "bool")  # end the episode (terminated) on success
+    # m from the home end-effector position (ours: no trivial episodes)
+    min_target_distance: float = rule(0.10, "real", 0.0)
+    max_target_tries: int = rule(20000, "int", 1, 10**8)  # FK samples before the target box is declared unreachable
 
     def __post_init__(self):
         self.validate()
@@ -86,30 +95,13 @@ class TaskConfig:
         return cls(**d)
 
 
-# field → (kind, low, high): "int" an integer in [low, high]; "real" a finite number in [low, high];
-# "positive" a finite number in (low, high]; "bool" true or false. Every field but variant has one.
+
+
+# field → (kind, low, high), as declared with rule(); every field but variant has one
 FIELD_RULES: dict[str, tuple[str, float, float]] = {
-    "time_step": ("positive", 0.0, 1.0),  # s
-    "physics_steps": ("int", 1, 10_000),
-    "episode_steps": ("int", 1, 10**7),
-    "reference_horizon": ("int", 1, 10**7),
-    "success_threshold": ("positive", 0.0, math.inf),  # m
-    "w_goal": ("real", -math.inf, math.inf),
-    "w_track": ("real", -math.inf, math.inf),
-    "w_success": ("real", -math.inf, math.inf),
-    "w_track_lin": ("real", -math.inf, math.inf),
-    "w_smooth": ("real", -math.inf, math.inf),
-    "goal_exp_scale": ("real", 0.0, math.inf),
-    "track_exp_scale": ("real", 0.0, math.inf),
-    "track_lin_scale": ("positive", 0.0, math.inf),  # m
-    "default_force": ("positive", 0.0, math.inf),  # N·m
-    "gravity": ("real", -math.inf, math.inf),  # m/s²
-    "init_noise_std": ("real", 0.0, math.inf),  # rad
-    "terminate_on_success": ("bool", 0, 1),
-    "min_target_distance": ("real", 0.0, math.inf),  # m
-    "max_target_tries": ("int", 1, 10**8),
+    f.name: f.metadata["rule"] for f in fields(TaskConfig) if "rule" in f.metadata
 }
-assert set(FIELD_RULES) | {"variant"} == {f.name for f in fields(TaskConfig)}, "every task field needs a rule"
+assert set(FIELD_RULES) | {"variant"} == {f.name for f in fields(TaskConfig)}, "every task field needs a rule()"
 
 
 def _show(v) -> str:

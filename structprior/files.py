@@ -94,7 +94,8 @@ def make_folder(path: Path, what: str, fix: str) -> None:
     except OSError as exc:
         raise StructPriorError(f"{what}: cannot use it ({exc.strerror}); {fix}") from None
     if st is not None and not stat.S_ISDIR(st.st_mode):
-        raise StructPriorError(f"{what} is {_kind(st.st_mode)}; it must be a folder: {fix}")
+        kind = "a regular file" if stat.S_ISREG(st.st_mode) else _kind(st.st_mode)
+        raise StructPriorError(f"{what} is {kind}; it must be a folder: {fix}")
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -73,3 +73,10 @@ def test_a_flag_that_sets_one_key_shows_that_keys_declared_help():
     for p in (train_parser(), study_parser()):
         text = " ".join(p.format_help().split())
         assert help_of_steps in text and "td3.warmup_steps, default: the preset's" in text
+
+
+def test_every_number_declares_its_allowed_values():
+    """A numeric field declared without a rule would be type-checked only: each one states its range."""
+    unruled = [f"{p}.{f.name}" if p else f.name for p, cls in SECTIONS for f in fields(cls)
+               if type(f.default) in (int, float) and not (f.metadata.get("allowed") or f.metadata.get("rule"))]  # fmt: skip
+    assert not unruled, f"declare these with setting(default, Range(...)) or rule(...): {unruled}"

@@ -35,7 +35,18 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 from agents.actors import ACTORS, AGNOSTIC_ACTORS
-from agents.config import COUNT, NetConfig, Range, SHACConfig, TD3Config, build_dataclass, check_fields
+from agents.config import (
+    COUNT,
+    NetConfig,
+    Range,
+    SHACConfig,
+    TD3Config,
+    allowed_values,
+    build_dataclass,
+    check_fields,
+    ranges,
+    setting,
+)
 from envs.task import TaskConfig, configure, make_task
 from structprior.errors import StructPriorError, printable
 from structprior.prior import PRESETS as PRIOR_PRESETS
@@ -49,21 +60,6 @@ DEFAULT_PRESET = "track"  # what `train` trains when no --preset is given
 # largest window any recipe here uses (h 32 × E 60) and bounds memory before the run starts (issue 30)
 MAX_SHAC_WINDOW = 16_384
 DEVICE = re.compile(r"cpu|cuda(:\d+)?")
-RUN_RANGES = {
-    "seed": Range(0, 2**63 - 1),  # numpy's SeedSequence takes no negative seeds
-    "total_steps": Range(1, 10**12),
-    "num_envs": Range(1, 4096),
-    "eval_every": COUNT,
-    "eval_episodes": Range(1, 10_000),
-    "checkpoint_every": COUNT,
-}
-CHOICES = {
-    "actor": (*ACTORS, *AGNOSTIC_ACTORS),
-    "algo": ALGOS,
-    "preset": PRESET_NAMES,
-    "sim": SIMS,
-    "prior": ("auto", *PRIOR_PRESETS),
-}
 
 
 def robot_names(robot: str) -> list[str]:
@@ -76,20 +72,24 @@ def robot_names(robot: str) -> list[str]:
 
 @dataclass(frozen=True)
 class RunConfig:
-    robot: str = "iiwa"  # registered name or URDF path; several, comma-separated, for actor ugt
-    actor: str = "gt"  # the policy network: the paper's four (method §3–4), or ugt, the robot-agnostic GT (§11)
-    algo: str = "td3"  # learner: TD3 (method §5) or SHAC through the twin's gradients (§9)
-    preset: str = "paper"  # the preset this config started from (train --preset), recorded
-    seed: int = 0  # seeds networks, exploration, targets drawn in training and the twin
-    device: str = "cpu"  # torch device of the networks (and of the twin)
-    sim: str = "pybullet"  # training simulator: "pybullet" (E PyBullet envs) or "kinematic" (the twin)
-    num_envs: int = 1  # E: environments stepped together
+    robot: str = setting("iiwa", "a registered name or URDF path, comma-separated for ugt")  # the arm(s) to train on
+    # the policy network: the paper's four (method §3–4), or ugt, the robot-agnostic GT (§11)
+    actor: str = setting("gt", (*ACTORS, *AGNOSTIC_ACTORS))
+    algo: str = setting("td3", ALGOS)  # learner: TD3 (method §5) or SHAC through the twin's gradients (§9)
+    # the named recipe the run starts from (PRESETS): track (SHAC, tracking task), quick (TD3), paper (Tables 1–2)
+    preset: str = setting("paper", PRESET_NAMES)
+    seed: int = setting(0, Range(0, 2**63 - 1))  # seeds networks, exploration, targets drawn in training and the twin
+    device: str = setting("cpu", "cpu, cuda or cuda:N")  # torch device of the networks (and of the twin)
+    # training simulator: "pybullet" (E PyBullet envs) or "kinematic" (the twin; what train picks for shac and ugt)
+    sim: str = setting("pybullet", SIMS)
+    num_envs: int = setting(1, Range(1, 4096))  # E: environments stepped together
     compile: bool = False  # torch.compile actor, critics and (twin) the env step
-    prior: str = "auto"  # prior preset: "urdf", "paper" or "auto" (see module docstring)
-    eval_every: int = 10_000  # transitions between held-out evaluations (always in PyBullet)
-    eval_episodes: int = 20  # held-out targets per evaluation (reset(seed=1_000_000 + i))
-    checkpoint_every: int = 10_000  # transitions between checkpoints (at the next checkpointable step)
-    total_steps: int = 500_000  # the run's length in environment transitions, any learner (SHAC: to its window's end)
+    prior: str = setting("auto", ("auto", *PRIOR_PRESETS))  # prior preset: "urdf", "paper" or "auto" (module docstring)
+    eval_every: int = setting(10_000, COUNT)  # transitions between held-out evaluations (always in PyBullet)
+    eval_episodes: int = setting(20, Range(1, 10_000))  # held-out targets per evaluation (reset(seed=1_000_000 + i))
+    checkpoint_every: int = setting(10_000, COUNT)  # transitions between checkpoints (at the next checkpointable step)
+    # the run's length in environment transitions, any learner (SHAC: to its window's end)
+    total_steps: int = setting(500_000, Range(1, 10**12))
     net: NetConfig = field(default_factory=NetConfig)  # network sizes (net.*)
     td3: TD3Config = field(default_factory=TD3Config)
     task: TaskConfig = field(default_factory=TaskConfig)
@@ -99,10 +99,7 @@ class RunConfig:
 
     def __post_init__(self):
         """Every field checked here, however the config was made (preset, --set, config.json)."""
-        check_fields(self, RUN_RANGES)
-        for name, known in CHOICES.items():
-            if getattr(self, name) not in known:
-                raise StructPriorError(f"unknown {name} '{getattr(self, name)}'; known: {', '.join(known)}")
+        check_fields(self)
         if not self.robot:
             raise StructPriorError("robot is empty; give a registered robot name or a URDF path")
         if not DEVICE.fullmatch(self.device):
@@ -160,6 +157,10 @@ class RunConfig:
             except (TypeError, ValueError) as exc:
                 raise StructPriorError(str(exc)) from None
         return build_dataclass(cls, d | sub)
+
+
+RUN_RANGES = ranges(RunConfig)
+CHOICES = {k: v for k, v in allowed_values(RunConfig).items() if isinstance(v, tuple)}
 
 
 _QUICK_TD3 = TD3Config(

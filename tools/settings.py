@@ -22,9 +22,9 @@ import textwrap
 import tokenize
 from dataclasses import MISSING, dataclass, fields
 
-from agents.config import DEPTH, SHAC_RANGES, TD3_RANGES, WIDTH, NetConfig, SHACConfig, TD3Config
+from agents.config import NetConfig, Range, SHACConfig, TD3Config
 from envs.task import FIELD_RULES, VARIANT_FIELDS, TaskConfig
-from tools.config import CHOICES, DEFAULT_PRESET, PRESETS, RUN_RANGES, RunConfig
+from tools.config import DEFAULT_PRESET, PRESETS, RunConfig
 
 # (--set prefix, dataclass); run fields are bare keys
 SECTIONS = (("", RunConfig), ("net", NetConfig), ("td3", TD3Config), ("task", TaskConfig), ("shac", SHACConfig))
@@ -72,23 +72,20 @@ def _task_rule(name: str) -> str:
     return " and ".join(p for p in (lo, hi) if p) or "any finite number"
 
 
-def allowed(prefix: str, name: str, default) -> str:
-    """The values a setting accepts, from the table its dataclass checks itself against."""
+def allowed(prefix: str, f, default) -> str:
+    """The values a setting accepts, as its declaration (``agents.config.setting``) states them."""
     if prefix == "task":
-        return _task_rule(name)
-    if prefix == "" and name in CHOICES:
-        return "one of: " + ", ".join(CHOICES[name])
+        return _task_rule(f.name)
+    rule = f.metadata.get("allowed")
+    if isinstance(rule, tuple):
+        return "one of: " + ", ".join(rule)
+    if isinstance(rule, Range):
+        return rule.text()
+    if isinstance(rule, str):
+        return rule
     if isinstance(default, bool):
         return "true or false"
-    table = {"": RUN_RANGES, "td3": TD3_RANGES, "shac": SHAC_RANGES}.get(prefix)
-    rule = table.get(name) if table is not None else (DEPTH if name in ("gnn_layers", "layers") else WIDTH)
-    if prefix == "" and name == "device":
-        return "cpu, cuda or cuda:N"
-    if rule is not None:
-        return rule.text()
-    return {"betas": "two numbers in [0, 1)", "robot": "a registered name or URDF path, comma-separated for ugt"}.get(
-        name, "written by train" if prefix == "" else ""
-    )
+    return "written by train" if prefix == "" else ""
 
 
 def settings(preset: str = DEFAULT_PRESET) -> list[Setting]:
@@ -102,7 +99,7 @@ def settings(preset: str = DEFAULT_PRESET) -> list[Setting]:
                 continue
             value = getattr(values, f.name)
             kind = type(f.default if f.default is not MISSING else value).__name__
-            out.append(Setting(f"{prefix}.{f.name}" if prefix else f.name, kind, value, allowed(prefix, f.name, value),
+            out.append(Setting(f"{prefix}.{f.name}" if prefix else f.name, kind, value, allowed(prefix, f, value),
                                helps.get(f.name, "")))  # fmt: skip
     return out
 
@@ -112,14 +109,21 @@ def _by_key(preset: str) -> dict[str, Setting]:
     return {s.key: s for s in settings(preset)}  # reading the declarations' source takes ~0.2 s: once
 
 
-def flag_help(key: str, preset: str = DEFAULT_PRESET) -> str:
+def flag_help(key: str, preset: str = DEFAULT_PRESET, default: str | None = None) -> str:
     """A command-line flag's help for the config key it sets: the key's own help and allowed values,
-    read from its declaration (so ``train --help`` and ``study --help`` say what ``--settings`` says)."""
+    read from its declaration (so ``train --help`` and ``study --help`` say what ``--settings`` says).
+    ``default`` replaces "the preset's" where the command picks the value (a study's shared settings)."""
     s = _by_key(preset)[key]
-    return f"{s.help} [{s.allowed}; {key}, default: the preset's, {_shown(s.default)} in {preset}]"
+    said = default if default is not None else f"the preset's, {_shown(s.default)} in {preset}"
+    return f"{s.help} [{s.allowed}; {key}, default: {said}]"
 
 
-SETTING = "setting:"  # a flag's help "setting:KEY" is KEY's own, filled in when help is shown (SettingsHelp)
+SETTING = "setting:"  # a flag's help "setting:KEY" (or "setting:KEY=DEFAULT") is KEY's own, filled in when shown
+
+
+def setting_help(key: str, default: str | None = None) -> str:
+    """The help placeholder of a flag that sets ``key`` (:class:`SettingsHelp` fills it in)."""
+    return SETTING + key + ("" if default is None else "=" + default)
 
 
 class SettingsHelp(argparse.HelpFormatter):
@@ -128,7 +132,10 @@ class SettingsHelp(argparse.HelpFormatter):
 
     def _get_help_string(self, action):
         h = action.help
-        return flag_help(h[len(SETTING):]) if isinstance(h, str) and h.startswith(SETTING) else h
+        if not (isinstance(h, str) and h.startswith(SETTING)):
+            return h
+        key, sep, default = h[len(SETTING):].partition("=")
+        return flag_help(key, default=default if sep else None).replace("%", "%%")
 
 
 def _shown(v) -> str:

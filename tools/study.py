@@ -281,24 +281,27 @@ GRID_FLAGS = ("actors", "seeds", "robots", "tasks", "algos", "preset", "sim", "n
 
 
 def parser() -> argparse.ArgumentParser:
-    from tools.settings import SETTING, SettingsHelp  # the config keys' own help (imports the configs, torch)
+    from tools.settings import SettingsHelp, setting_help  # the config keys' own help (imports the configs, torch)
 
     p = argparse.ArgumentParser(prog="study", formatter_class=SettingsHelp, description=__doc__.split("\n")[0])
     p.add_argument("study_dir", type=Path, metavar="STUDY_DIR")
     p.add_argument("--config", type=Path, help="JSON or TOML file with any of the grid settings below")
-    g = p.add_argument_group("grid (default: all four actors, seed 0, iiwa, tracking, td3)")
-    g.add_argument("--actors", nargs="+")
-    g.add_argument("--seeds", nargs="+", type=int)
-    g.add_argument("--robots", nargs="+", help="registered names or URDF paths")
-    g.add_argument("--tasks", nargs="+")
-    g.add_argument("--algos", nargs="+", help="training algorithms: td3, shac")
-    s = p.add_argument_group("settings every trial shares (default: the README recipe, preset quick)")
-    s.add_argument("--preset")
-    s.add_argument("--sim", help="default kinematic")
-    s.add_argument("--num-envs", type=int, help="default 16")
-    s.add_argument("--device", help="default cpu")
+    grid = StudyGrid()  # the study's own defaults, shown in the help of the flags that set them
+
+    def shown(name: str) -> str:
+        v = getattr(grid, name)
+        return " ".join(map(str, v)) if isinstance(v, tuple) else str(v)
+
+    g = p.add_argument_group("grid: one trial per combination of values (each flag's help is its config key's)")
+    for flag, key in (("actors", "actor"), ("seeds", "seed"), ("robots", "robot"), ("tasks", "task.variant"),
+                      ("algos", "algo")):  # fmt: skip
+        g.add_argument(f"--{flag}", nargs="+", type=int if flag == "seeds" else None, help=setting_help(key, shown(flag)))
+    s = p.add_argument_group("settings every trial shares (default: the README recipe)")
+    for flag, key in (("preset", "preset"), ("sim", "sim"), ("num_envs", "num_envs"), ("device", "device")):
+        s.add_argument(f"--{flag.replace('_', '-')}", type=int if flag == "num_envs" else None,
+                       help=setting_help(key, shown(flag)))  # fmt: skip
     for flag, key in GRID_SCHEDULE.items():  # each sets one config key: its help is the key's (tools.settings)
-        s.add_argument(f"--{flag.replace('_', '-')}", type=int, help=SETTING + key)
+        s.add_argument(f"--{flag.replace('_', '-')}", type=int, help=setting_help(key))
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="train --set override (repeatable)")
     s.add_argument("--stability-episodes", type=int, help="episodes per σ of the final stability study")
     s.add_argument("--paths", type=int, help="held-out episodes whose paths are kept (default 3)")

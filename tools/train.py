@@ -33,7 +33,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from agents.actors import ACTORS, AGNOSTIC_ACTORS
 from agents.checkpoint import (
     CHECKPOINT_NAME,
     LOCK_NAME,
@@ -48,10 +47,9 @@ from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
 from tools.common import keep_freed_memory, run_cli, set_threads
 from tools.config import (
-    ALGOS,
+    CHOICES,
     DEFAULT_PRESET,
     PRESETS,
-    SIMS,
     RunConfig,
     parse_sets,
 )
@@ -63,7 +61,7 @@ from tools.run_dir import (
     make_out_dir,
     read_run_config,
 )
-from tools.settings import SETTING, SettingsHelp
+from tools.settings import SettingsHelp, setting_help
 from tools.trainer import build_trainer, check_device, load_actor, load_value_critic, make_config, pick_device
 
 LOGS = ("metrics.jsonl", "episodes.jsonl")
@@ -289,32 +287,27 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="train", formatter_class=SettingsHelp,
                                 description="Train an actor (SHAC or TD3) to track end-effector paths; "
                                             "every setting: train --settings.")  # fmt: skip
-    p.add_argument("--robot", default=None, help="registered robot name or path to a serial-arm URDF (default iiwa)")
-    p.add_argument("--actor", choices=[*ACTORS, *AGNOSTIC_ACTORS], default=None,
-                   help="default gt; ugt: the robot-agnostic GT (several robots: --robot iiwa,panda,ur5)")  # fmt: skip
-    p.add_argument("--preset", choices=list(PRESETS), default=None,
-                   help=f"default {DEFAULT_PRESET} (SHAC, tracking task); quick: TD3; paper: Tables 1–2")  # fmt: skip
-    p.add_argument("--task", choices=list(TASKS), default=None, help="task (default: the preset's)")
+    # the flags that set a run field take their help and choices from its declaration (tools.config)
+    p.add_argument("--robot", default=None, help=setting_help("robot"))
+    p.add_argument("--actor", choices=CHOICES["actor"], default=None, help=setting_help("actor"))
+    p.add_argument("--preset", choices=list(PRESETS), default=None, help=setting_help("preset", DEFAULT_PRESET))
+    p.add_argument("--task", choices=list(TASKS), default=None, help=setting_help("task.variant"))
+    p.add_argument("--algo", choices=CHOICES["algo"], default=None, help=setting_help("algo"))
+    p.add_argument("--sim", choices=CHOICES["sim"], default=None, help=setting_help("sim"))
+    p.add_argument("--num-envs", type=int, help=setting_help("num_envs"))
+    p.add_argument("--device", default=None, help=setting_help("device", "auto: cuda when torch sees one, else cpu"))
+    p.add_argument("--compile", action="store_true", help=setting_help("compile", "off"))
     p.add_argument("--out", help="run directory (default runs/ROBOT_ACTOR_PRESET[_TASK]_seedS)")
     p.add_argument(
         "--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint (with --steps: a new total)"
     )
-    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="default auto")
-    p.add_argument("--algo", choices=list(ALGOS), default=None,
-                   help="td3 (default) or shac: analytic gradients through the kinematic twin (method §9)")  # fmt: skip
     p.add_argument("--init-from", metavar="RUN", help="start the actor from RUN's checkpoint (same actor and robot)")
     p.add_argument("--minutes", type=float, help="end this session after M training minutes, with a checkpoint")
-    p.add_argument("--sim", choices=list(SIMS), default=None,
-                   help="training simulator (default pybullet; kinematic for --algo shac and --actor ugt)")  # fmt: skip
-    p.add_argument("--num-envs", type=int,
-                   help="envs stepped together (twin copies or PyBullet envs; default 1, one per arm "
-                        "for several arms in PyBullet)")  # fmt: skip
     p.add_argument(
         "--threads", type=int, help="torch CPU threads (default: 1 on machines with ≤ 2 cores, else torch's default)"
     )
-    p.add_argument("--compile", action="store_true", help="torch.compile the networks (slow start; see README)")
     for flag, key in FLAG_KEYS.items():  # each sets one config key: its help is the key's (tools.settings)
-        p.add_argument(f"--{flag.replace('_', '-')}", type=int, help=SETTING + key)
+        p.add_argument(f"--{flag.replace('_', '-')}", type=int, help=setting_help(key))
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field (repeatable)")
     p.add_argument("--rerun", action="store_true", help="also write a Rerun recording into the run directory")
     p.add_argument("--settings", action="store_true",

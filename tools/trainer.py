@@ -76,6 +76,10 @@ def pick_device(name: str) -> str:
 def check_device(device: str) -> None:
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise StructPriorError(f"device {device} asked for, but this torch sees no CUDA device; use cpu")
+    index = device.partition(":")[2]
+    if device.startswith("cuda") and index.isdigit() and int(index) >= torch.cuda.device_count():
+        raise StructPriorError(f"device {device} asked for, but this torch sees {torch.cuda.device_count()} CUDA "
+                               f"device(s), cuda:0 to cuda:{torch.cuda.device_count() - 1}")  # fmt: skip
 
 
 def refuse_td3_settings(overrides: dict, said: dict, shac_preset: str | None) -> None:
