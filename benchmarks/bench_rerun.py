@@ -24,25 +24,27 @@ from tools.trainer import build_trainer, resolve_config
 from tools.viz import TrainingRecorder
 
 
-class TimedRecorder(TrainingRecorder):
-    """The recorder, with the seconds spent in its hooks added up in ``spent``."""
+class Timed:
+    """A callback that passes every hook on to ``inner`` and adds up the seconds spent inside it."""
 
-    spent = 0.0
+    HOOKS = ("start", "scalars", "evaluation", "close")
 
+    def __init__(self, inner):
+        self.inner, self.spent = inner, 0.0
 
-def _timed(name: str):
-    def wrapper(self, *args):
-        t0 = time.perf_counter()
-        try:
-            return getattr(TrainingRecorder, name)(self, *args)
-        finally:
-            TimedRecorder.spent += time.perf_counter() - t0
+    def __getattr__(self, name: str):
+        if name not in self.HOOKS or not hasattr(self.inner, name):
+            raise AttributeError(name)
+        hook = getattr(self.inner, name)
 
-    return wrapper
+        def timed(*args):
+            t0 = time.perf_counter()
+            try:
+                return hook(*args)
+            finally:
+                self.spent += time.perf_counter() - t0
 
-
-for _name in ("start", "scalars", "evaluation", "close"):
-    setattr(TimedRecorder, _name, _timed(_name))
+        return timed
 
 
 def run(actor: str, steps: int, rerun: bool) -> tuple[float, float, int]:
@@ -59,14 +61,14 @@ def run(actor: str, steps: int, rerun: bool) -> tuple[float, float, int]:
         )
     )
     with tempfile.TemporaryDirectory() as d:
-        TimedRecorder.spent = 0.0
-        trainer = build_trainer(cfg, Path(d), [TimedRecorder(Path(d), cfg)] if rerun else [])
+        timed = Timed(TrainingRecorder(Path(d), cfg))
+        trainer = build_trainer(cfg, Path(d), [timed] if rerun else [])
         t0 = time.perf_counter()
         trainer.train()
         trainer.close()
         wall = time.perf_counter() - t0
         size = (Path(d) / "recording.rrd").stat().st_size if rerun else 0
-    return wall, TimedRecorder.spent, size
+    return wall, timed.spent, size
 
 
 def main() -> None:
