@@ -86,7 +86,7 @@ def tables(out: Path, args) -> str:
         lines.append(f"{'arm':<18}{'set':>9}{'joints':>7}{'success':>9}{'RMSE mm':>9}{'DLS success':>12}{'DLS mm':>8}")
         for arm, r in zs["robots"].items():
             m, d = r["metrics"]["ugt"], r["metrics"]["dls"]
-            kind = "held-out" if arm in robots.HELD_OUT_ARMS else "test"
+            kind = robots.arm_set(arm) or "—"
             lines.append(f"{arm:<18}{kind:>9}{r['joints']:>7}{m['success']['mean']:>9.2f}{1000 * m['rmse']['mean']:>9.1f}"
                          f"{d['success']['mean']:>12.2f}{1000 * d['rmse']['mean']:>8.1f}")  # fmt: skip
     ft = [a for a in args.finetune if (out / f"finetune_{a}").exists()]
@@ -108,8 +108,9 @@ def tables(out: Path, args) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--minutes", type=float, default=2.0, help="training minutes per specialist")
-    ap.add_argument("--zero-shot", nargs="+", default=[*robots.HELD_OUT_ARMS, *robots.TEST_ARMS])
-    ap.add_argument("--finetune", nargs="*", default=list(robots.HELD_OUT_ARMS))
+    # validation arms only by default: the test arms are for a result's final report (issue 26)
+    ap.add_argument("--zero-shot", nargs="+", default=list(robots.VALIDATION_ARMS))
+    ap.add_argument("--finetune", nargs="*", default=list(robots.VALIDATION_ARMS))
     ap.add_argument("--finetune-minutes", type=float, default=1.5)
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)

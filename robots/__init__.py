@@ -239,8 +239,6 @@ _FACTORIES = {"iiwa": _iiwa, "panda": _panda, "ur5": _ur5}
 
 # More serial arms of example-robot-data, by name: (URDF under its robots/ folder, base, ee; None =
 # the chain extraction's own choice). Their specs are derived from the file (robots.auto), not tuned.
-# Split for the robot-agnostic actor (method §11): TRAIN_ARMS train it, HELD_OUT_ARMS are ours to
-# check transfer while developing, TEST_ARMS are never trained or tuned on (zero-shot test only).
 EXAMPLE_ARMS = {
     "ur3": ("ur_description/urdf/ur3_robot.urdf", None, "tool0"),
     "ur10": ("ur_description/urdf/ur10_robot.urdf", None, "tool0"),
@@ -256,9 +254,24 @@ EXAMPLE_ARMS = {
     "talos_left_arm": ("talos_data/robots/talos_left_arm.urdf", None, None),
     "romeo_left": ("romeo_description/urdf/romeo.urdf", "torso", "l_wrist"),
 }
+# The arm sets of the evidence (issue 26), disjoint, with every near-duplicate pair inside one set
+# (robots.similarity.NEAR_DUPLICATE; tests/test_arm_sets.py): "train" holds the arms a learner may
+# train or be tuned on — TRAIN_ARMS, which the robot-agnostic recipes train on, and their
+# near-duplicates (UR3 and UR10 are UR5 at another scale, TIAGo Pro's arm is iiwa-like, xArm7
+# Panda-like), which are no evidence of transfer; "validation" is what choices are made on;
+# "test" is kept for the final report of a result (each use logged in results/test_log.jsonl).
 TRAIN_ARMS = ("iiwa", "panda", "ur5")
-HELD_OUT_ARMS = ("ur3", "ur10", "so101", "tiago_arm")
-TEST_ARMS = tuple(a for a in EXAMPLE_ARMS if a not in HELD_OUT_ARMS)
+ARM_SETS = {
+    "train": (*TRAIN_ARMS, "ur3", "ur10", "tiago_pro_left", "xarm7"),
+    "validation": ("so101", "so100", "tiago_arm", "z1"),
+    "test": ("kinova_j2s6s200", "baxter_left", "pr2_left", "talos_left_arm", "romeo_left"),
+}
+VALIDATION_ARMS, TEST_ARMS = ARM_SETS["validation"], ARM_SETS["test"]
+
+
+def arm_set(name: str) -> str | None:
+    """The set ("train", "validation", "test") a registered arm belongs to; None for any other arm."""
+    return next((k for k, arms in ARM_SETS.items() if name in arms), None)
 
 
 def example_arm(name: str) -> RobotSpec:
@@ -286,9 +299,14 @@ def get(name: str) -> RobotSpec:
 from robots.auto import check_spec, derive_spec, find_package_dirs, registered_for, resolve  # noqa: E402
 
 __all__ = [
+    "ARM_SETS",
     "HERE",
     "RobotSpec",
+    "TEST_ARMS",
+    "TRAIN_ARMS",
+    "VALIDATION_ARMS",
     "UnknownRobotError",
+    "arm_set",
     "check_box_order",
     "check_spec",
     "coerce_field",

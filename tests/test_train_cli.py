@@ -212,13 +212,14 @@ def test_compiled_kinematic_run_saves_plain_weights_that_evaluate(tmp_path, caps
 def test_evaluate_targets_validation_or_test_and_test_use_is_logged(tmp_path, capsys, monkeypatch):
     """Three disjoint target sets (issue 26): train evaluates on validation; evaluate --targets test
     scores other targets and appends the use to the test log."""
+    import tools.common
     import tools.evaluate as ev
     from envs.evaluation import TARGET_SET_SIZE, TARGET_SETS
 
     lo = sorted(TARGET_SETS.values())
     assert lo[0] + TARGET_SET_SIZE <= lo[1] and lo[1] + TARGET_SET_SIZE <= 2**32  # disjoint, below training's
     log = tmp_path / "test_log.jsonl"
-    monkeypatch.setattr(ev, "TEST_LOG", log)
+    monkeypatch.setattr(tools.common, "TEST_LOG", log)
     run = tmp_path / "r"
     assert train_main(["--actor", "mlp", "--device", "cpu", "--out", str(run), "--steps", "200", "--warmup", "200",
                        "--eval-episodes", "2", "--eval-every", "200"]) == 0  # fmt: skip

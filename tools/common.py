@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import datetime
+import json
 import os
 import sys
 import tempfile
@@ -217,3 +219,29 @@ def keep_freed_memory(limit: int = 1 << 30) -> bool:
         return bool(libc.mallopt(m_mmap_threshold, limit)) and bool(libc.mallopt(m_trim_threshold, limit))
     except (OSError, AttributeError):
         return False
+
+
+TEST_LOG = Path(__file__).resolve().parents[1] / "results" / "test_log.jsonl"
+
+
+def test_arms_in(robot: str | None) -> list[str]:
+    """The registry's test arms (robots.TEST_ARMS) that a --robot value names."""
+    return [r for r in robots_named(robot) if r in robots.TEST_ARMS] if robot else []
+
+
+def robots_named(robot: str) -> list[str]:
+    from tools.config import robot_names  # (tools.config imports torch)
+
+    return robot_names(robot)
+
+
+def log_test_use(command: list[str], **what) -> None:
+    """Append one use of the test targets or test arms to results/test_log.jsonl: how often the test
+    sets were looked at is part of the evidence (issue 26)."""
+    row = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), "command": command, **what}
+    try:
+        TEST_LOG.parent.mkdir(parents=True, exist_ok=True)
+        with TEST_LOG.open("a") as fh:
+            fh.write(json.dumps(row) + "\n")
+    except OSError as exc:
+        raise StructPriorError(f"cannot log this test-set use in {TEST_LOG} ({exc.strerror}); fix that first") from None

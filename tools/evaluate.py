@@ -7,11 +7,9 @@ DLS reference beside it. Writes ``evaluation.json`` next to the checkpoint. A ro
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
 import sys
-from pathlib import Path
 
 import torch
 
@@ -27,7 +25,7 @@ from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
 from structprior.torch_kinematics import TorchArm
 from structprior.universal import MAX_JOINTS, RobotTable
-from tools.common import resolve_robots, run_cli, set_threads, spec_chain_and_prior
+from tools.common import log_test_use, resolve_robots, run_cli, set_threads, spec_chain_and_prior, test_arms_in
 from tools.config import RunConfig
 
 
@@ -84,26 +82,14 @@ def seed0(args) -> int:
     return TARGET_SETS[args.targets]
 
 
-def log_test_use(argv: list[str] | None) -> None:
-    """A report on the test targets is logged (results/test_log.jsonl): how often the test set was
-    looked at is part of the evidence (issue 26)."""
-    row = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-           "command": ["evaluate", *(sys.argv[1:] if argv is None else argv)]}  # fmt: skip
-    try:
-        TEST_LOG.parent.mkdir(parents=True, exist_ok=True)
-        with TEST_LOG.open("a") as fh:
-            fh.write(json.dumps(row) + "\n")
-    except OSError as exc:
-        raise StructPriorError(f"cannot log this test-set use in {TEST_LOG} ({exc.strerror}); fix that first") from None
-
-
 def _main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     set_threads(args.threads)
     if not 1 <= args.episodes <= 10_000:
         raise StructPriorError(f"--episodes must be between 1 and 10000, got {args.episodes}")
-    if args.targets == "test":
-        log_test_use(argv)
+    arms = test_arms_in(args.robot)
+    if args.targets == "test" or arms:
+        log_test_use(["evaluate", *(sys.argv[1:] if argv is None else argv)], targets=args.targets, test_arms=arms)
     if args.run == "dls":
         return evaluate_dls(args)
     path = resolve_checkpoint(args.run).parent / "evaluation.json"
@@ -189,7 +175,6 @@ def evaluate_agnostic(args, policy: ActorPolicy, cfg: RunConfig, ck: dict, path)
     return 0
 
 
-TEST_LOG = Path(__file__).resolve().parents[1] / "results" / "test_log.jsonl"
 main = run_cli(_main, "evaluate")
 
 if __name__ == "__main__":

@@ -45,7 +45,7 @@ from agents.runlog import truncate_jsonl
 from envs.task import TASKS
 from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
-from tools.common import keep_freed_memory, run_cli, set_threads
+from tools.common import keep_freed_memory, log_test_use, run_cli, set_threads, test_arms_in
 from tools.config import (
     CHOICES,
     DEFAULT_PRESET,
@@ -156,6 +156,10 @@ def open_run(args) -> tuple[RunConfig | None, Path]:
         run_dir = Path(args.out) if args.out else default_out(cfg)
         args.created_out = not os.path.lexists(run_dir)
         make_out_dir(run_dir)
+        if arms := test_arms_in(cfg.robot):  # training on a test arm spends it: say so, and log it
+            print(f"train: warning: {', '.join(arms)}: test arm(s) (robots.ARM_SETS), kept for a result's final "
+                  "report; this use is logged in results/test_log.jsonl", file=sys.stderr)  # fmt: skip
+            log_test_use(["train", *args.argv], test_arms=arms, run=str(run_dir))
         return cfg, run_dir
     check_resume_flags(args)
     run_dir = Path(args.resume)
@@ -205,6 +209,7 @@ def start(args, cfg: RunConfig, run_dir: Path, ck: dict | None, init: dict | Non
 
 def _main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     if args.settings:
         from tools.settings import text
 
