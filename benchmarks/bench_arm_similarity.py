@@ -18,6 +18,7 @@ from robots.similarity import NEAR_DUPLICATE, describe, distance
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--generated", type=int, default=5, help="arm seeds of recipe C's generated arms to compare")
     ap.add_argument("--record", action="store_true", help="also write the table into RESULTS.md")
     args = ap.parse_args()
     names = [*robots.names(), *(a for a in robots.EXAMPLE_ARMS if a not in robots.names())]
@@ -34,6 +35,28 @@ def main() -> None:
             if x < 2 * NEAR_DUPLICATE:
                 sets = f"{robots.arm_set(a)} / {robots.arm_set(b)}"
                 print(f"  {x:.3f}{'*' if x < NEAR_DUPLICATE else ' '} {a:<17}{b:<17}{sets}")
+        generated(d, args.generated)
+
+
+def generated(d: dict, seeds: int) -> None:
+    """The generated training arms of recipe C (benchmarks/procedural_recipe.sh) against the
+    validation and test arms: a generated arm must not be one of them in disguise either."""
+    import tempfile
+
+    from robots.auto import derive_spec
+    from robots.procedural import write_random_arms
+
+    held = [*robots.VALIDATION_ARMS, *robots.TEST_ARMS]
+    nearest = {n: (float("inf"), "") for n in held}
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in range(seeds):
+            for path in write_random_arms(tmp, 12, seed=seed, six_share=0.67, planar_share=1.0, reach=(0.6, 1.6)):
+                g = describe(derive_spec(path, ee="tool0"))
+                for n in held:
+                    nearest[n] = min(nearest[n], (distance(g, d[n]), path.stem))
+    print(f"\ngenerated arms of recipe C, arm seeds 0–{seeds - 1} ({12 * seeds} arms): the nearest to each held arm")
+    for n, (x, arm) in nearest.items():
+        print(f"  {n:<17}{robots.arm_set(n):<12}{x:.3f}{'*' if x < NEAR_DUPLICATE else ' '} {arm}")
 
 
 if __name__ == "__main__":

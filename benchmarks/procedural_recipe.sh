@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# One 10-minute run of the robot-agnostic GT with generated arms, then zero-shot on the 13 unseen
-# example-robot-data arms (RESULTS.md procedural_arms, procedural_arms_replicates, procedural_arms_recipes).
+# One 10-minute run of the robot-agnostic GT with generated arms, then zero-shot on the validation arms
+# (robots.VALIDATION_ARMS; until issue 26 on all 13 example-robot-data arms: RESULTS.md procedural_arms,
+# procedural_arms_replicates, procedural_arms_recipes).
 #   bash benchmarks/procedural_recipe.sh RECIPE ARM_SEED TRAIN_SEED [EPISODES]
 # RECIPE: default (12 arms, the generator's defaults), A (24 arms, 2/3 with 6 joints),
 #         B (12 arms, 2/3 with 6 joints, links across parallel axes), C (B with reach 0.6-1.6 m)
@@ -22,4 +23,4 @@ ARMS=$(.venv/bin/python -m robots.procedural "$OUT/arms" $GEN --seed "$A")
     --robot "iiwa,panda,ur5,$ARMS" --num-envs $E --steps 400000 --minutes 10 --eval-every 100000000 \
     --checkpoint-every 100000000 --eval-episodes 2 --out "$OUT/multi"
 .venv/bin/python -m tools.evaluate "$OUT/multi" --episodes "$EP" \
-    --robot ur3,ur10,so101,tiago_arm,xarm7,z1,kinova_j2s6s200,so100,tiago_pro_left,baxter_left,pr2_left,talos_left_arm,romeo_left
+    --robot "$(.venv/bin/python -c "import robots; print(','.join(robots.VALIDATION_ARMS))")"  # test arms: final reports only

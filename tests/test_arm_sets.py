@@ -78,3 +78,16 @@ def test_evaluating_on_a_test_arm_is_logged(tmp_path, monkeypatch, capsys):
     row = json.loads(log.read_text())
     assert row["test_arms"] == ["kinova_j2s6s200"] and row["targets"] == "validation"
     assert row["command"][:2] == ["evaluate", "dls"]
+
+
+def test_recipe_c_generated_arms_are_no_held_arm_in_disguise(tmp_path):
+    """The generator's training arms (recipe C of benchmarks/procedural_recipe.sh, one arm seed) stay
+    clear of every validation and test arm."""
+    from robots.auto import derive_spec
+    from robots.procedural import write_random_arms
+
+    paths = write_random_arms(tmp_path, 12, seed=0, six_share=0.67, planar_share=1.0, reach=(0.6, 1.6))
+    held = [*robots.VALIDATION_ARMS, *robots.TEST_ARMS]
+    close = [(p.stem, n) for p in paths for n in held
+             if distance(describe(derive_spec(p, ee="tool0")), descriptor(n)) < NEAR_DUPLICATE]  # fmt: skip
+    assert not close
