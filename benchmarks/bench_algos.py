@@ -75,6 +75,12 @@ def first_goal(rows: list[dict]) -> dict | None:
     return next((r for r in rows if r["success"] >= GOAL_SUCCESS and r["rmse"] <= GOAL_RMSE), None)
 
 
+def first_tracked(rows: list[dict]) -> dict | None:
+    """The first evaluation with ≥ 90 % of its episodes *tracked* (the strict criterion of issue 26:
+    max deviation ≤ 2 cm, end-point ≤ 1 cm; envs.metrics), which headlines use."""
+    return next((r for r in rows if r.get("tracked", -1.0) >= GOAL_SUCCESS), None)
+
+
 def runs(out: Path) -> list[Path]:
     """The run directories of OUT, learners in LEARNERS order, then the fine-tunes; by seed."""
     order = {name: i for i, name in enumerate((*LEARNERS, "finetune"))}
@@ -88,8 +94,8 @@ def reference(out: Path) -> dict | None:
 
 
 def table(out: Path) -> str:
-    lines = [f"{'run':<20}{'steps':>10}{'train min':>10}{'to 90 % min':>12}{'to goal min':>12}{'success':>9}"
-             f"{'RMSE mm':>9}{'best mm':>9}"]  # fmt: skip
+    lines = [f"{'run':<20}{'steps':>10}{'train min':>10}{'to 90 % min':>12}{'to goal min':>12}{'tracked min':>12}"
+             f"{'success':>9}{'tracked':>8}{'RMSE mm':>9}{'best mm':>9}"]  # fmt: skip
     for run in runs(out):
         rows = metrics(run)
         if not rows:
@@ -99,14 +105,18 @@ def table(out: Path) -> str:
         hit90 = next((r for r in rows if r["success"] >= GOAL_SUCCESS), None)
         to_90 = f"{hit90['train_s'] / 60:.2f}" if hit90 else "not reached"
         best = min(r["rmse"] for r in rows)
-        lines.append(f"{run.name:<20}{last['step']:>10,}{last['train_s'] / 60:>10.2f}{to_90:>12}{to_goal:>12}"
-                     f"{last['success']:>9.2f}{1000 * last['rmse']:>9.1f}{1000 * best:>9.1f}")  # fmt: skip
+        tr = first_tracked(rows)
+        to_tr = f"{tr['train_s'] / 60:.2f}" if tr else "not reached"
+        lines.append(f"{run.name:<20}{last['step']:>10,}{last['train_s'] / 60:>10.2f}{to_90:>12}{to_goal:>12}{to_tr:>12}"
+                     f"{last['success']:>9.2f}{last.get('tracked', float('nan')):>8.2f}{1000 * last['rmse']:>9.1f}"
+                     f"{1000 * best:>9.1f}")  # fmt: skip
     ref = reference(out)
     if ref:
-        lines.append(f"{'dls':<20}{'':>10}{'':>10}{'':>12}{'':>12}{ref['success']['mean']:>9.2f}"
-                     f"{1000 * ref['rmse']['mean']:>9.1f}")  # fmt: skip
+        lines.append(f"{'dls':<20}{'':>10}{'':>10}{'':>12}{'':>12}{'':>12}{ref['success']['mean']:>9.2f}"
+                     f"{ref.get('tracked', {}).get('mean', float('nan')):>8.2f}{1000 * ref['rmse']['mean']:>9.1f}")  # fmt: skip
     goal = (f"times are training minutes (evaluations excluded) at the first evaluation with held-out success ≥ "
-            f"{GOAL_SUCCESS:.0%} (to 90 %), and with that and RMSE ≤ {1000 * GOAL_RMSE:.0f} mm (to goal)")
+            f"{GOAL_SUCCESS:.0%} (to 90 %), with that and RMSE ≤ {1000 * GOAL_RMSE:.0f} mm (to goal), and with "
+            f"≥ {GOAL_SUCCESS:.0%} of its episodes tracked (strict: max deviation ≤ 2 cm, end-point ≤ 1 cm)")
     return "\n".join([goal, *lines])
 
 

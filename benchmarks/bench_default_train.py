@@ -49,11 +49,11 @@ def main() -> int:
     results = {(r, s): run(r, s, args.out / f"{Path(r).stem}_seed{s}") for r in args.robots for s in args.seeds}
     with recorded(args.record or "default_train", args.record is not None):
         print("`train --robot ARM --seed S --threads 1`, default preset; final held-out PyBullet evaluation\n")
-        print(f"{'robot':<10}{'seed':>5}{'steps':>9}{'wall s':>8}{'success':>9}{'RMSE mm':>9}{'max dev mm':>11}"
+        print(f"{'robot':<10}{'seed':>5}{'steps':>9}{'wall s':>8}{'success':>9}{'tracked':>8}{'RMSE mm':>9}{'max dev mm':>11}"
               f"{'DLS RMSE mm':>13}{'goal':>6}")  # fmt: skip
         for (robot, seed), r in results.items():
             met = r["success"] >= 0.95 and r["rmse"] <= 0.02 and r["wall"] <= 300
-            print(f"{Path(robot).stem:<10}{seed:>5}{r['step']:>9,}{r['wall']:>8.0f}{r['success']:>9.2f}"
+            print(f"{Path(robot).stem:<10}{seed:>5}{r['step']:>9,}{r['wall']:>8.0f}{r['success']:>9.2f}{r.get('tracked', float('nan')):>8.2f}"
                   f"{1000 * r['rmse']:>9.1f}{1000 * r['max_deviation']:>11.1f}{1000 * r['dls_rmse']:>13.1f}"
                   f"{'met' if met else 'no':>6}")  # fmt: skip
     return 0

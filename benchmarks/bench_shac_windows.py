@@ -20,7 +20,7 @@ import argparse
 import statistics
 from pathlib import Path
 
-from bench_algos import GOAL_RMSE, GOAL_SUCCESS, first_goal, metrics, train
+from bench_algos import GOAL_RMSE, GOAL_SUCCESS, first_goal, first_tracked, metrics, train
 
 from results import recorded
 
@@ -76,8 +76,11 @@ CONFIGS = {
 DEFAULT = ("h8_b0_lr2", "h8_c2", "h16", "td3_pybullet_fine")
 
 
-def seconds(rows: list[dict], goal: bool) -> float | None:
-    hit = first_goal(rows) if goal else next((r for r in rows if r["success"] >= GOAL_SUCCESS), None)
+def seconds(rows: list[dict], goal: bool | str) -> float | None:
+    if goal == "tracked":
+        hit = first_tracked(rows)
+    else:
+        hit = first_goal(rows) if goal else next((r for r in rows if r["success"] >= GOAL_SUCCESS), None)
     return hit["train_s"] if hit else None
 
 
@@ -94,16 +97,20 @@ def table(out: Path, configs: list[str], seeds: list[int]) -> str:
         if runs:
             t90 = [seconds(r, goal=False) for r in runs]
             tg = [seconds(r, goal=True) for r in runs]
+            tt = [seconds(r, goal="tracked") for r in runs]
             rate = statistics.median(r[-1]["step"] / r[-1]["train_s"] for r in runs)
             final = statistics.median(1000 * r[-1]["rmse"] for r in runs)
             rows.append((CONFIGS[name][0], f"{rate:.0f}", " / ".join(map(fmt, t90)), fmt(_median(t90)),
-                         " / ".join(map(fmt, tg)), fmt(_median(tg)), f"{final:.1f}"))  # fmt: skip
-    head = ("config", "steps/s", "to 90 %: per seed", "median", "to goal: per seed", "median", "final mm")
+                         " / ".join(map(fmt, tg)), fmt(_median(tg)), " / ".join(map(fmt, tt)), fmt(_median(tt)),
+                         f"{final:.1f}"))  # fmt: skip
+    head = ("config", "steps/s", "to 90 %: per seed", "median", "to goal: per seed", "median",
+            "to 90 % tracked: per seed", "median", "final mm")
     width = [max(len(c) for c in col) + 2 for col in zip(head, *rows)]
     line = lambda cells: cells[0].ljust(width[0]) + "".join(c.rjust(w) for c, w in zip(cells[1:], width[1:]))  # noqa: E731
     return "\n".join([
         f"training seconds to held-out success ≥ {GOAL_SUCCESS:.0%} (to 90 %) and to that with RMSE ≤ "
-        f"{1000 * GOAL_RMSE:.0f} mm (to goal); — = not within the budget; median over the seeds that got there",
+        f"{1000 * GOAL_RMSE:.0f} mm (to goal), and to ≥ 90 % of episodes tracked (strict: max deviation ≤ 2 cm, "
+        "end-point ≤ 1 cm); — = not within the budget; median over the seeds that got there",
         line(head), *map(line, rows)])  # fmt: skip
 
 

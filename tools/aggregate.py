@@ -37,6 +37,7 @@ CONFIDENCE = 0.95
 # final held-out metrics: name → (label, scale to display units, better: +1 higher, −1 lower, 0 neither)
 METRICS = {
     "success": ("success", 1.0, +1),
+    "tracked": ("tracked", 1.0, +1),  # the strict criterion (envs.metrics): max error ≤ 2 cm, end ≤ 1 cm
     "rmse": ("RMSE (mm)", 1000.0, -1),
     "max_deviation": ("max deviation (mm)", 1000.0, -1),
     "end_point_error": ("end-point error (mm)", 1000.0, -1),
@@ -89,11 +90,17 @@ def load_study(study_dir: Path) -> dict:
         if not isinstance(cfg, dict) or not all(type(ev.get(k)) is t for k, t in kinds.items()):
             missing.append(name)  # a hand-edited study_eval.json: made again when the study runs
             continue
+        if ev.get("targets", "validation") != grid.targets:
+            missing.append(name)  # evaluated on the other target set: evaluated again when the study runs
+            continue
         algo = cfg.get("algo", str(name).split("_")[-3] if str(name).count("_") >= 4 else "td3")
+        final, ref = rows[-1], read_json(run / "reference.json") or {}  # training's last (validation) evaluation
+        if grid.targets == "test":  # the report is on the test targets: the final evaluation's, DLS on the same
+            final = {k: v["mean"] for k, v in ev["final"]["summary"].items()}
+            ref = ev["dls_final"]["summary"]
         trials.append({
             "name": name, "robot": ev["robot"], "task": ev["task"], "algo": algo, "actor": ev["actor"],
-            "seed": ev["seed"], "step": ev["step"], "final": rows[-1], "curve": rows,
-            "ref": read_json(run / "reference.json") or {}, "eval": ev,
+            "seed": ev["seed"], "step": ev["step"], "final": final, "curve": rows, "ref": ref, "eval": ev,
         })  # fmt: skip
     return {"grid": grid, "trials": trials, "missing": missing}
 
@@ -220,6 +227,7 @@ def group_stats(trials: list[dict], actor_order, reps: int) -> dict:
     g = {
         "robot": trials[0]["robot"], "task": trials[0]["task"], "algo": trials[0]["algo"],
         "actors": actors, "episodes": trials[0]["eval"]["episodes"], "step": trials[0]["step"],
+        "targets": trials[0]["eval"].get("targets", "validation"),
         "seeds": {a: [t["seed"] for t in by[a]] for a in actors}, "dls": dls, "final": {},
     }  # fmt: skip
     for a in actors:
@@ -346,20 +354,26 @@ def check_results_dir(study_dir: Path, results: Path) -> None:
         raise StructPriorError(f"--results {results} is a file; give a folder")
 
 
+RAW_FILES = ("config.json", "metrics.jsonl", "reference.json", "study_eval.json")  # per trial: all aggregate reads
+
+
 def copy_results(study_dir: Path, results: Path) -> None:
-    """The aggregate's small files, study.json and timing.json, into ``results`` (no checkpoints)."""
-    src = study_dir / "aggregate"
+    """The study without its checkpoints into ``results``: study.json, timing.json, each finished
+    trial's :data:`RAW_FILES` and the aggregate — a folder that ``study RESULTS --aggregate-only``
+    rebuilds the aggregate from (issue 26: every headline regenerable from committed files)."""
+    from tools.study_plan import STUDY_FILE, trial_dir
+
     if results.exists() and not results.is_dir():
         raise StructPriorError(f"--results {results} is a file; give a folder")
-    (results / "figures").mkdir(parents=True, exist_ok=True)
-    for f in sorted(src.rglob("*")):
-        if f.is_file():
-            dst = results / f.relative_to(src)
+    files = [study_dir / STUDY_FILE, study_dir / "timing.json"]
+    for name in read_json(study_dir / STUDY_FILE)["trials"]:
+        files += [trial_dir(study_dir, name) / f for f in RAW_FILES]
+    files += sorted(f for f in (study_dir / "aggregate").rglob("*") if f.is_file())
+    for f in files:
+        if f.is_file() and not f.is_symlink():
+            dst = results / f.relative_to(study_dir)
             dst.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(f, dst)
-    for name in ("study.json", "timing.json"):
-        if (study_dir / name).is_file():
-            shutil.copyfile(study_dir / name, results / name)
 
 
 def _main(argv: list[str] | None = None) -> int:

@@ -31,8 +31,9 @@ def _ci(e: dict, which: str, scale: float) -> str:
 def tables(agg: dict) -> str:
     out = []
     for g in agg["groups"]:
-        head = f"{g['robot']}, task {g['task']}, {g['algo']}: step {g['step']}, {g['episodes']} held-out episodes"
-        cols = ("success", "rmse", "max_deviation", "end_point_error", "return")
+        head = (f"{g['robot']}, task {g['task']}, {g['algo']}: step {g['step']}, {g['episodes']} "
+                f"{g.get('targets', 'validation')} episodes")
+        cols = ("tracked", "success", "rmse", "max_deviation", "end_point_error", "return")
         for which in ("iqm", "mean"):
             out.append(f"**{head}: {which.upper() if which == 'iqm' else 'mean'} over seeds [95 % CI]**\n")
             out.append("| actor | seeds | " + " | ".join(METRICS[c][0] for c in cols) + " |")

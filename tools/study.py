@@ -42,7 +42,7 @@ from pathlib import Path
 from agents.runlog import read_json
 from structprior.errors import StructPriorError, printable
 from structprior.files import atomic_write_text
-from tools.common import check_reps, run_cli
+from tools.common import check_reps, log_test_use, run_cli, test_arms_in
 from tools.study_plan import (
     COST,
     GRID_SCHEDULE,
@@ -277,7 +277,7 @@ def _record(t: Trial, res: dict, status, errors, timing, bar, t0) -> None:
 # --- command line -----------------------------------------------------------------------------------
 GRID_FLAGS = ("actors", "seeds", "robots", "tasks", "algos", "preset", "sim", "num_envs", "device", "steps",
               "warmup", "batch_size", "eval_every", "eval_episodes", "checkpoint_every", "stability_episodes",
-              "paths")  # fmt: skip
+              "paths", "targets")  # fmt: skip
 
 
 def parser() -> argparse.ArgumentParser:
@@ -305,6 +305,10 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="train --set override (repeatable)")
     s.add_argument("--stability-episodes", type=int, help="episodes per σ of the final stability study")
     s.add_argument("--paths", type=int, help="held-out episodes whose paths are kept (default 3)")
+    s.add_argument("--targets", choices=("validation", "test"),
+                   help="the target set of each trial's final evaluation and of the report: validation (default; "
+                        "what choices are made on) or test (a result's final report only; each use is logged in "
+                        "results/test_log.jsonl)")  # fmt: skip
     r = p.add_argument_group("running")
     r.add_argument("--workers", type=int, help="local Ray CPUs (default: all)")
     r.add_argument("--address", help="an existing Ray cluster (e.g. auto or HOST:PORT)")
@@ -345,6 +349,9 @@ def _main(argv: list[str] | None = None) -> int:
         agg = aggregate_study(args.study_dir, reps=args.reps, results=args.results)
         print(agg["table"])
         return 0
+    arms = [a for r in grid.robots for a in test_arms_in(r)]
+    if grid.targets == "test" or arms:  # a report on the test targets or arms spends them: logged
+        log_test_use(["study", *(sys.argv[1:] if argv is None else argv)], targets=grid.targets, test_arms=arms)
     res = run_study(args.study_dir, grid, workers=args.workers, address=args.address,
                     cpus_per_trial=args.cpus_per_trial, gpus_per_trial=args.gpus_per_trial,
                     aggregate=False, progress=False if args.no_progress else None)  # fmt: skip

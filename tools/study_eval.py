@@ -2,8 +2,9 @@
 
     python -m tools.study_eval RUN_DIR --trial NAME [--episodes K] [--paths P] [--threads T]
 
-Loads the run's final actor (``tools.evaluate.load_policy``) and, in PyBullet on the held-out
-targets (seeds 10⁶ + i) of the run's task, records:
+Loads the run's final actor (``tools.evaluate.load_policy``) and, in PyBullet on the run's task and
+one target set (``--targets``: validation, seeds 10⁶ + i, by default; test, 2·10⁶ + i, for a
+result's final report), records:
 
 - ``final``: every method §7 metric of each of the K episodes (the same episodes as the trainer's
   last evaluation when K = eval_episodes, so their means are that evaluation's);
@@ -30,7 +31,7 @@ import torch
 import robots
 from envs import TrackingEnv
 from envs.dls import DLSController
-from envs.evaluation import STABILITY_LEVELS, run_episodes, summarize
+from envs.evaluation import STABILITY_LEVELS, TARGET_SETS, run_episodes, summarize
 from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
 from tools.common import run_cli
@@ -55,13 +56,13 @@ def _path(rec) -> dict:
     return {"p_ee": _round(a["p_ee"], 5), "p_ref": _round(a["p_ref"], 5), "goal": _round(a["goal"], 5)}
 
 
-def episodes_of(env, policy, k: int, sigma: float, ref: str, paths: int) -> dict:
-    recs = run_episodes(env, policy, k, init_noise_std=sigma, reference_start=ref)
+def episodes_of(env, policy, k: int, sigma: float, ref: str, paths: int, seed0: int) -> dict:
+    recs = run_episodes(env, policy, k, init_noise_std=sigma, seed0=seed0, reference_start=ref)
     rows = [r.metrics() for r in recs]
     return {"rows": _round(rows), "summary": _round(summarize(rows)), "paths": [_path(r) for r in recs[:paths]]}
 
 
-def evaluate_trial(run_dir: Path, trial: str, episodes: int | None, paths: int) -> dict:
+def evaluate_trial(run_dir: Path, trial: str, episodes: int | None, paths: int, targets: str = "validation") -> dict:
     from tools.evaluate import load_policy  # torch and the actors: only in the evaluating process
 
     policy, cfg, ck = load_policy(str(run_dir))
@@ -78,14 +79,16 @@ def evaluate_trial(run_dir: Path, trial: str, episodes: int | None, paths: int) 
         "task": cfg.task.variant,
         "seed": cfg.seed,
         "episodes": k,
+        "targets": targets,
         "levels": list(STABILITY_LEVELS),
     }
+    seed0 = TARGET_SETS[targets]
     try:
         with torch.no_grad():
-            out["final"] = episodes_of(env, policy, k, 0.0, "start", paths)
-            out["dls_final"] = episodes_of(env, dls, k, 0.0, "start", paths)
-            out["stability"] = {str(s): episodes_of(env, policy, k, s, "home", paths) for s in STABILITY_LEVELS}
-            out["dls_stability"] = {str(s): episodes_of(env, dls, k, s, "home", paths) for s in STABILITY_LEVELS}
+            out["final"] = episodes_of(env, policy, k, 0.0, "start", paths, seed0)
+            out["dls_final"] = episodes_of(env, dls, k, 0.0, "start", paths, seed0)
+            out["stability"] = {str(s): episodes_of(env, policy, k, s, "home", paths, seed0) for s in STABILITY_LEVELS}
+            out["dls_stability"] = {str(s): episodes_of(env, dls, k, s, "home", paths, seed0) for s in STABILITY_LEVELS}
     finally:
         env.close()
     # only the largest σ keeps its paths (the 3-D figure's perturbed panel)
@@ -103,12 +106,13 @@ def _main(argv: list[str] | None = None) -> int:
     p.add_argument("--trial", required=True)
     p.add_argument("--episodes", type=int, default=None, help="default: the run's eval_episodes")
     p.add_argument("--paths", type=int, default=3, help="episodes whose paths are kept")
+    p.add_argument("--targets", choices=list(TARGET_SETS), default="validation", help="the target set (default validation)")
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
     if args.episodes is not None and not 1 <= args.episodes <= 10_000:
         raise StructPriorError(f"--episodes must be between 1 and 10000, got {args.episodes}")
     torch.set_num_threads(max(1, args.threads))
-    out = evaluate_trial(args.run, args.trial, args.episodes, max(0, args.paths))
+    out = evaluate_trial(args.run, args.trial, args.episodes, max(0, args.paths), args.targets)
     atomic_write_text(args.run / EVAL_NAME, json.dumps(out, separators=(",", ":")))
     f = out["final"]["summary"]
     print(f"evaluated {args.run}: success {f['success']['mean']:.2f}  RMSE {f['rmse']['mean']:.4f} m")

@@ -62,6 +62,9 @@ class StudyGrid:
     set: dict = field(default_factory=dict)
     stability_episodes: int | None = None
     paths: int = 3
+    # the targets of each trial's final evaluation, which the aggregate reports: validation (what
+    # choices are made on) or test (a result's final report; the study logs each use, issue 26)
+    targets: str = "validation"
 
     AXES = ("actors", "seeds", "robots", "tasks", "algos")
 
@@ -140,6 +143,8 @@ class StudyGrid:
             if owner:
                 raise StructPriorError(f"set {printable(str(key), 80)}=… would override the grid's {owner} for every "
                                        f"trial (trial names would lie); give --{owner.replace('_', '-')} instead")  # fmt: skip
+        if self.targets not in ("validation", "test"):
+            raise StructPriorError(f"targets must be validation or test, got {printable(repr(self.targets), 80)}")
         if self.stability_episodes is not None and self.stability_episodes > 10_000:
             raise StructPriorError(f"stability_episodes must be at most 10000 (as evaluate's episodes), "
                                    f"got {self.stability_episodes}")  # fmt: skip
@@ -219,6 +224,7 @@ class Trial:
     eval_episodes: int
     stability_episodes: int
     paths: int
+    targets: str = "validation"
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -279,7 +285,8 @@ def plan(study_dir: Path, grid: StudyGrid) -> list[Trial]:
         cfg = replace(checked[key], seed=seed)
         trials.append(
             Trial(name, robot_arg, robot_name, task, algo, actor, seed, str(study_dir / "trials" / name), cfg.to_dict(),
-                  cfg.total_steps, cfg.eval_episodes, grid.stability_episodes or cfg.eval_episodes, grid.paths)
+                  cfg.total_steps, cfg.eval_episodes, grid.stability_episodes or cfg.eval_episodes, grid.paths,
+                  grid.targets)
         )  # fmt: skip
     return trials
 

@@ -151,7 +151,7 @@ def run_trial(trial: dict, ctx: dict) -> dict:
             if rc == 0:
                 cmd = _child_cmd("tools.study_eval", [t.run_dir, "--trial", t.name, "--episodes",
                                                       str(t.stability_episodes), "--paths", str(t.paths),
-                                                      "--threads", threads])  # fmt: skip
+                                                      "--targets", t.targets, "--threads", threads])  # fmt: skip
                 log.write("$ " + " ".join(cmd[3:]) + "\n")
                 log.flush()
                 rc = _run_child(cmd, log, env, stop, session)

@@ -1,0 +1,63 @@
+"""Every study headline of RESULTS.md is regenerable from committed files (issue 26, item 4): for
+each results/NAME/ that holds a study's raw per-trial files, the RESULTS.md block NAME is the
+study's tables.md, the tables are what its aggregate.json says, and the aggregate's per-run values
+and point estimates are those of the raw files. (The bootstrap CIs are rebuilt by
+``benchmarks/study_headline.py CONFIG --aggregate-only``, a benchmark: minutes, not a test.)"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from tools.aggregate import METRICS, _g, load_study
+from tools.aggregate_report import tables
+
+ROOT = Path(__file__).resolve().parents[1]
+HEADLINES = sorted(p.parent.name for p in (ROOT / "results").glob("*/trials") if (p.parent / "study.json").is_file())
+CONFIGS = {p.stem for p in (ROOT / "benchmarks" / "studies").glob("*.toml")}
+
+
+def block(name: str) -> str:
+    text = (ROOT / "RESULTS.md").read_text()
+    m = re.search(rf"<!-- results:{re.escape(name)} -->\n(.*?)<!-- /results:{re.escape(name)} -->", text, re.S)
+    assert m, f"RESULTS.md has no block {name}: run benchmarks/study_headline.py benchmarks/studies/{name}.toml"
+    fenced = re.search(r"```text\n(.*?)\n```", m.group(1), re.S)
+    assert fenced, f"block {name} holds no table"
+    return fenced.group(1)
+
+
+def test_every_study_config_has_its_committed_headline():
+    assert CONFIGS, "benchmarks/studies/ holds no study config"
+    assert CONFIGS <= set(HEADLINES), f"no raw results committed for {sorted(CONFIGS - set(HEADLINES))}"
+
+
+@pytest.mark.parametrize("name", HEADLINES)
+def test_the_results_block_is_the_studys_tables(name):
+    agg_dir = ROOT / "results" / name / "aggregate"
+    committed = (agg_dir / "tables.md").read_text().rstrip("\n")
+    assert block(name) == committed
+    agg = json.loads((agg_dir / "aggregate.json").read_text())
+    assert tables(agg) == committed  # the tables say what the aggregate says
+
+
+@pytest.mark.parametrize("name", HEADLINES)
+def test_the_aggregate_is_that_of_the_raw_files(name):
+    study = load_study(ROOT / "results" / name)
+    agg = json.loads((ROOT / "results" / name / "aggregate" / "aggregate.json").read_text())
+    assert not study["missing"] and sorted(t["name"] for t in study["trials"]) == sorted(agg["trials"]["finished"])
+    for g in agg["groups"]:
+        for actor, finals in g["final"].items():
+            runs = sorted((t for t in study["trials"] if (t["robot"], t["task"], t["algo"], t["actor"]) ==
+                           (g["robot"], g["task"], g["algo"], actor)), key=lambda t: t["seed"])  # fmt: skip
+            for m in METRICS:
+                raw = [_g(t["final"].get(m)) for t in runs]
+                assert finals[m]["values"] == raw, (name, actor, m)
+                v = np.array([x for x in raw if x is not None], dtype=float)
+                if len(v):
+                    assert finals[m]["iqm"] == pytest.approx(scipy.stats.trim_mean(v, 0.25), rel=1e-5, abs=1e-9)
+                    assert finals[m]["mean"] == pytest.approx(v.mean(), rel=1e-5, abs=1e-9)
