@@ -28,6 +28,7 @@ def main() -> int:
     ap.add_argument("--runs", type=Path, default=ROOT / "runs", help="where the study's run folders go")
     ap.add_argument("--aggregate-only", action="store_true", help="rebuild from results/NAME only")
     args = ap.parse_args()
+    args.config = args.config.resolve()
     name = args.config.stem
     results = ROOT / "results" / name
     study = [sys.executable, "-m", "tools.study"]
@@ -40,7 +41,7 @@ def main() -> int:
     if subprocess.call(cmd, cwd=ROOT) != 0:
         return 1
     tables = (results / "aggregate" / "tables.md").read_text().rstrip("\n")
-    config = args.config.resolve().relative_to(ROOT)
+    config = args.config.relative_to(ROOT)
     record(name, tables, f".venv/bin/python benchmarks/study_headline.py {config}; raw files: results/{name}/")
     print(f"recorded block '{name}' in RESULTS.md")
     return 0

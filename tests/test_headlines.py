@@ -42,7 +42,7 @@ def test_the_results_block_is_the_studys_tables(name):
     committed = (agg_dir / "tables.md").read_text().rstrip("\n")
     assert block(name) == committed
     agg = json.loads((agg_dir / "aggregate.json").read_text())
-    assert tables(agg) == committed  # the tables say what the aggregate says
+    assert tables(agg).rstrip("\n") == committed  # the tables say what the aggregate says
 
 
 @pytest.mark.parametrize("name", HEADLINES)
