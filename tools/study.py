@@ -283,7 +283,12 @@ GRID_FLAGS = ("actors", "seeds", "robots", "tasks", "algos", "preset", "sim", "n
 def parser() -> argparse.ArgumentParser:
     from tools.settings import SettingsHelp, setting_help  # the config keys' own help (imports the configs, torch)
 
-    p = argparse.ArgumentParser(prog="study", formatter_class=SettingsHelp, description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="study", formatter_class=SettingsHelp, description=__doc__.split("\n")[0],
+                                epilog="Evidence (issue 26): tune each compared learner alike on the validation "
+                                       "targets first (tune SEARCH.toml --out DIR; benchmarks/tuning/*.toml, one "
+                                       "budget), then report the tuned settings once, with fresh seeds, on the test "
+                                       "targets: study DIR --config STUDY.toml --targets test --results results/NAME "
+                                       "(benchmarks/study_headline.py does both of the last).")  # fmt: skip
     p.add_argument("study_dir", type=Path, metavar="STUDY_DIR")
     p.add_argument("--config", type=Path, help="JSON or TOML file with any of the grid settings below")
     grid = StudyGrid()  # the study's own defaults, shown in the help of the flags that set them
@@ -317,7 +322,7 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--reps", type=int, default=2000, help="bootstrap resamples of the aggregate (default 2000)")
     r.add_argument("--no-aggregate", action="store_true")
     r.add_argument("--aggregate-only", action="store_true", help="aggregate the finished trials, train nothing")
-    r.add_argument("--results", type=Path, help="also copy the aggregate's small files to this folder")
+    r.add_argument("--results", type=Path, help="also copy the study without checkpoints (each trial's raw files, the aggregate) to this folder")
     r.add_argument("--no-progress", action="store_true")
     return p
 

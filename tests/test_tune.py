@@ -1,0 +1,72 @@
+"""`tune`: Ray Tune with Optuna's TPE and ASHA over one learner's settings, on the validation targets
+(issue 26, item 3): a bad search file is one line; a real search's sampled settings reach each
+trial's run, every evaluation is reported, and the best is the best by the metric."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from conftest import one_line_error
+from structprior.errors import StructPriorError
+from tools.tune import Search
+from tools.tune import main as tune_main
+
+TINY = {"net.mlp_hidden": 16, "net.critic_hidden": 16, "td3.warmup_steps": 64, "td3.batch_size": 32}
+
+
+def write(tmp_path, text: str):
+    p = tmp_path / "search.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("text, says", [
+    ('robot = "iiwa"\n[space]\n"td3.tau" = { uniform = [0.001, 0.01] }', "has no name"),
+    ('name = "x"', "the search space is empty"),
+    ('name = "x"\n[space]\n"td3.tau" = { uniform = [0.01, 0.001] }', "low < high"),
+    ('name = "x"\n[space]\n"td3.tau" = { gaussian = [0, 1] }', "give one of log_uniform"),
+    ('name = "x"\n[space]\n"td3.actor_lr" = { log_uniform = [0, 1e-3] }', "log_uniform needs low > 0"),
+    ('name = "x"\n[space]\n"td3.no_such" = { uniform = [0, 1] }', "no_such"),
+    ('name = "x"\nmetric = "luck"\n[space]\n"td3.tau" = { uniform = [0.001, 0.01] }', "unknown metric"),
+    ('name = "x"\ncolour = "red"\n[space]\n"td3.tau" = { uniform = [0.001, 0.01] }', "unknown setting 'colour'"),
+    ('name = "x"\n[space\n', "is not TOML"),
+    ('name = "x"\nrobot = "baxter_left"\n[space]\n"td3.tau" = { uniform = [0.001, 0.01] }', "test arm"),
+])  # fmt: skip
+def test_a_bad_search_file_is_one_line(tmp_path, capsys, text, says):
+    assert says in one_line_error(capsys, tune_main, [str(write(tmp_path, text)), "--out", str(tmp_path / "o")])
+
+
+def test_a_search_checks_each_setting_as_train_does(tmp_path):
+    with pytest.raises(StructPriorError, match="td3.tau must be"):
+        Search.from_file(write(tmp_path, 'name = "x"\n[space]\n"td3.tau" = { uniform = [2.0, 3.0] }'))
+
+
+def test_a_real_search_reaches_its_trials_and_picks_the_best(tmp_path, capsys):
+    sets = "\n".join(f'"{k}" = {v}' for k, v in TINY.items())
+    text = (f'name = "mlp_twin"\nactor = "mlp"\nsim = "kinematic"\nnum_envs = 4\ntrials = 3\nminutes = 0.04\n'
+            f'eval_every = 128\neval_episodes = 1\n[set]\n{sets}\n'
+            '[space]\n"td3.actor_lr" = { log_uniform = [1e-4, 1e-2] }\n"td3.policy_delay" = { choice = [1, 2] }\n')
+    out = tmp_path / "out"
+    assert tune_main([str(write(tmp_path, text)), "--out", str(out), "--workers", "2"]) == 0
+    doc = json.loads((out / "tune.json").read_text())
+    assert len(doc["trials"]) == 3 and all(t["error"] is None for t in doc["trials"])
+    for t in doc["trials"]:
+        assert 1e-4 <= t["params"]["td3.actor_lr"] <= 1e-2 and t["params"]["td3.policy_delay"] in (1, 2)
+        assert t["reports"] and all(r["train_s"] >= 0 and r["rmse"] > 0 for r in t["reports"])
+    configs = [json.loads(p.read_text()) for p in (out / "trials").glob("*/config.json")]
+    assert sorted(c["td3"]["actor_lr"] for c in configs) == sorted(t["params"]["td3.actor_lr"] for t in doc["trials"])
+    assert all(c["net"]["mlp_hidden"] == 16 and c["task"]["variant"] == "tracking" for c in configs)
+    best = min(doc["trials"], key=lambda t: t["reports"][-1]["rmse"])
+    assert doc["best"]["params"] == best["params"]
+    assert "best of 3 trials" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", ["td3_twin", "shac_no_value", "td3_pybullet"])
+def test_the_committed_searches_parse_and_share_one_budget(name):
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "benchmarks" / "tuning"
+    s = Search.from_file(root / f"{name}.toml")
+    assert (s.trials, s.minutes, s.robot, s.actor, s.task) == (16, 2.0, "iiwa", "gt", "tracking")
