@@ -322,7 +322,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--reps", type=int, default=2000, help="bootstrap resamples of the aggregate (default 2000)")
     r.add_argument("--no-aggregate", action="store_true")
     r.add_argument("--aggregate-only", action="store_true", help="aggregate the finished trials, train nothing")
-    r.add_argument("--results", type=Path, help="also copy the study without checkpoints (each trial's raw files, the aggregate) to this folder")
+    r.add_argument("--results", type=Path,
+                   help="also copy the study without checkpoints (each trial's raw files, the aggregate) here")
     r.add_argument("--no-progress", action="store_true")
     return p
 
