@@ -112,6 +112,11 @@ def _arr(xs, scale=1.0) -> np.ndarray:
     return np.array([np.nan if x is None else x * scale for x in xs], dtype=float)
 
 
+def _where(g: dict) -> str:
+    """A figure's title head: the group and the target set of its final evaluation."""
+    return f"{g['robot']}, task {g['task']}, {g.get('targets', 'validation')} targets"
+
+
 def fig_curves(g: dict, path: Path) -> list[dict]:
     plt = _plt()
     c = g["curves"]
@@ -127,7 +132,7 @@ def fig_curves(g: dict, path: Path) -> list[dict]:
                      for i, s in enumerate(c["steps"])]  # fmt: skip
         if c["dls"][m] is not None:
             ax.axhline(c["dls"][m] * scale, color="k", ls="--", lw=1, label="DLS")
-        ax.set_title(f"held-out {label}")
+        ax.set_title(f"{label} (validation targets, during training)")
         ax.set_xlabel("environment steps")
         ax.grid(alpha=0.3)
     axes.flat[0].legend(fontsize=8)
@@ -161,7 +166,7 @@ def fig_fidelity(g: dict, path: Path) -> list[dict]:
         ax.set_title(label)
         ax.grid(alpha=0.3, axis="x")
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"{g['robot']}, task {g['task']}: trajectory fidelity, IQM (bar: 95 % CI, dots: seeds)")
+    fig.suptitle(f"{_where(g)}: trajectory fidelity, IQM (bar: 95 % CI, dots: seeds)")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -188,7 +193,7 @@ def fig_stability(g: dict, path: Path) -> list[dict]:
         ax.set_title(label)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"{g['robot']}, task {g['task']}: stability study (start perturbed off the reference), "
+    fig.suptitle(f"{_where(g)}: stability study (start perturbed off the reference), "
                  "mean over seeds, 95 % CI")  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -224,7 +229,7 @@ def fig_violins(g: dict, data: dict, path: Path) -> None:
         ax.set_xticks(range(len(names)), [n if n != "dls" else "DLS" for n in names])
         ax.set_title(label)
         ax.grid(alpha=0.3, axis="y")
-    fig.suptitle(f"{g['robot']}, task {g['task']}: per-episode stability at σ_q = {data['sigma']:.2f} rad "
+    fig.suptitle(f"{_where(g)}: per-episode stability at σ_q = {data['sigma']:.2f} rad "
                  "(all seeds pooled)")  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -276,7 +281,7 @@ def fig_paths(g: dict, data: dict, path: Path) -> None:
             ax.tick_params(labelsize=6)
             if col == 0:
                 ax.legend(fontsize=7, loc="upper left")
-    fig.suptitle(f"{g['robot']}, task {g['task']}: end-effector paths of held-out episode 0 "
+    fig.suptitle(f"{_where(g)}: end-effector paths of episode 0 "
                  "(median-RMSE seed of each actor)")  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=80)
@@ -300,7 +305,7 @@ def fig_profiles(g: dict, path: Path) -> None:
         ax.set_ylabel("share of runs " + ("≤ τ" if METRICS[m][2] < 0 else "≥ τ"))
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"{g['robot']}, task {g['task']}: performance profiles (95 % CI bands)")
+    fig.suptitle(f"{_where(g)}: performance profiles (95 % CI bands)")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -323,7 +328,7 @@ def fig_poi(g: dict, path: Path) -> None:
         ax.set_xlim(-0.03, 1.03)  # P = 0 or 1 (e.g. GT > DLS) stays visible
         ax.set_title(METRICS[m][0], fontsize=9)
         ax.grid(alpha=0.3, axis="x")
-    fig.suptitle(f"{g['robot']}, task {g['task']}: probability of improvement of GT (95 % CI)")
+    fig.suptitle(f"{_where(g)}: probability of improvement of GT (95 % CI)")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
