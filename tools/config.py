@@ -53,7 +53,7 @@ from structprior.prior import PRESETS as PRIOR_PRESETS
 
 SIMS = ("pybullet", "kinematic")
 ALGOS = ("td3", "shac")
-PRESET_NAMES = ("track", "quick", "paper")
+PRESET_NAMES = ("track", "quick", "twin", "paper")
 DEFAULT_PRESET = "track"  # what `train` trains when no --preset is given
 # a SHAC window's graph holds every step of every env: GT's whole run peaks at 3.9 GiB resident with
 # h·E = 16,384 (h 256 × E 64) and 7.7 GiB with 32,768 (AMD EPYC, 2026-12-20). 16,384 is 8.5× the
@@ -76,7 +76,7 @@ class RunConfig:
     # the policy network: the paper's four (method §3–4), or ugt, the robot-agnostic GT (§11)
     actor: str = setting("gt", (*ACTORS, *AGNOSTIC_ACTORS))
     algo: str = setting("td3", ALGOS)  # learner: TD3 (method §5) or SHAC through the twin's gradients (§9)
-    # the named recipe the run starts from (PRESETS): track (SHAC, tracking task), quick (TD3), paper (Tables 1–2)
+    # the named recipe a run starts from (PRESETS): track (SHAC), quick (TD3), twin (TD3 in the twin), paper
     preset: str = setting("paper", PRESET_NAMES)
     seed: int = setting(0, Range(0, 2**63 - 1))  # seeds networks, exploration, targets drawn in training and the twin
     device: str = setting("cpu", "cpu, cuda or cuda:N")  # torch device of the networks (and of the twin)
@@ -174,17 +174,14 @@ _QUICK_TD3 = TD3Config(
     preact_reg=1e-2,  # keeps a saturated actor able to turn (method §5): all four actors alike
 )
 
+_QUICK = {"prior": "urdf", "eval_every": 5_000, "eval_episodes": 10, "checkpoint_every": 5_000,
+          "total_steps": 60_000, "td3": _QUICK_TD3}  # fmt: skip
+
 PRESETS = {
     "paper": RunConfig(),
-    "quick": RunConfig(
-        preset="quick",
-        prior="urdf",
-        eval_every=5_000,
-        eval_episodes=10,
-        checkpoint_every=5_000,
-        total_steps=60_000,
-        td3=_QUICK_TD3,
-    ),
+    "quick": RunConfig(preset="quick", **_QUICK),
+    # the study's recipe (README, RESULTS.md study_*): quick's TD3 in the twin, 16 envs, tracking task
+    "twin": RunConfig(preset="twin", **_QUICK, sim="kinematic", num_envs=16, task=make_task("tracking")),
     # the fastest recipe measured for tracking (RESULTS.md shac_no_value, default_train): SHAC in the
     # twin with no value function — the exact gradient of each 8-step window's rewards (method §9,
     # "the tracking recipe") — on the tracking task; `--algo td3` on it is TD3 in the twin, quick's TD3

@@ -53,6 +53,7 @@ from tools.study_plan import (
     check_study_dir,
     load_grid_file,
     plan,
+    read_study_file,
     settle_grid,
     trial_dir,
     trial_done,
@@ -295,13 +296,13 @@ def parser() -> argparse.ArgumentParser:
 
     def shown(name: str) -> str:
         v = getattr(grid, name)
-        return " ".join(map(str, v)) if isinstance(v, tuple) else str(v)
+        return " ".join(map(str, v)) if isinstance(v, tuple) else "the preset's" if v is None else str(v)
 
     g = p.add_argument_group("grid: one trial per combination of values (each flag's help is its config key's)")
     for flag, key in (("actors", "actor"), ("seeds", "seed"), ("robots", "robot"), ("tasks", "task.variant"),
                       ("algos", "algo")):  # fmt: skip
         g.add_argument(f"--{flag}", nargs="+", type=int if flag == "seeds" else None, help=setting_help(key, shown(flag)))
-    s = p.add_argument_group("settings every trial shares (default: the README recipe)")
+    s = p.add_argument_group("settings every trial shares (default: preset twin, the README recipe)")
     for flag, key in (("preset", "preset"), ("sim", "sim"), ("num_envs", "num_envs"), ("device", "device")):
         s.add_argument(f"--{flag.replace('_', '-')}", type=int if flag == "num_envs" else None,
                        help=setting_help(key, shown(flag)))  # fmt: skip
@@ -355,9 +356,10 @@ def _main(argv: list[str] | None = None) -> int:
         agg = aggregate_study(args.study_dir, reps=args.reps, results=args.results)
         print(agg["table"])
         return 0
-    arms = [a for r in grid.robots for a in test_arms_in(r)]
-    if grid.targets == "test" or arms:  # a report on the test targets or arms spends them: logged
-        log_test_use(["study", *(sys.argv[1:] if argv is None else argv)], targets=grid.targets, test_arms=arms)
+    spent = grid if grid is not None else read_study_file(args.study_dir)  # None: a study given no grid
+    arms = [a for r in spent.robots for a in test_arms_in(r)] if spent else []
+    if spent and (spent.targets == "test" or arms):  # a report on the test targets or arms spends them: logged
+        log_test_use(["study", *(sys.argv[1:] if argv is None else argv)], targets=spent.targets, test_arms=arms)
     res = run_study(args.study_dir, grid, workers=args.workers, address=args.address,
                     cpus_per_trial=args.cpus_per_trial, gpus_per_trial=args.gpus_per_trial,
                     aggregate=False, progress=False if args.no_progress else None)  # fmt: skip

@@ -49,10 +49,10 @@ class StudyGrid:
     robots: tuple[str, ...] = ("iiwa",)
     tasks: tuple[str, ...] = ("tracking",)
     algos: tuple[str, ...] = ("td3",)
-    preset: str = "quick"
-    sim: str = "kinematic"
-    num_envs: int = 16
-    device: str = "cpu"
+    preset: str = "twin"  # the study's recipe (tools.config.PRESETS): TD3 in the twin, 16 envs
+    sim: str | None = None  # None: the preset's (a SHAC trial always trains in the twin)
+    num_envs: int | None = None  # None: the preset's
+    device: str = "cpu"  # trials run where Ray gives them resources: CPUs unless --gpus-per-trial
     steps: int | None = None
     warmup: int | None = None
     batch_size: int | None = None
@@ -120,18 +120,18 @@ class StudyGrid:
             if not 0 <= s < 2**63:
                 raise StructPriorError(f"seeds must be integers in [0, 2^63), got {s}")
         for k in ("preset", "sim", "device"):
-            if not isinstance(getattr(self, k), str):
+            if not isinstance(getattr(self, k), str) and not (k == "sim" and self.sim is None):
                 raise StructPriorError(f"{k} must be a name, got {printable(repr(getattr(self, k)), 80)}")
         if self.preset not in PRESETS:
             raise StructPriorError(f"unknown preset '{printable(str(self.preset), 80)}'; known: {', '.join(PRESETS)}")
-        if self.sim not in SIMS:
+        if self.sim is not None and self.sim not in SIMS:
             raise StructPriorError(f"unknown sim '{printable(str(self.sim), 80)}'; known: {', '.join(SIMS)}")
         if self.device not in ("cpu", "cuda") and not str(self.device).startswith("cuda:"):
             raise StructPriorError(f"device must be cpu, cuda or cuda:N, got '{printable(str(self.device), 80)}'")
         for k in ("num_envs", "steps", "warmup", "batch_size", "eval_every", "eval_episodes", "checkpoint_every",
                   "stability_episodes", "paths"):  # fmt: skip
             v = getattr(self, k)
-            if v is None and k not in ("num_envs", "paths"):
+            if v is None and k != "paths":
                 continue
             low = 0 if k in ("warmup", "paths") else 1
             if not isinstance(v, int) or isinstance(v, bool) or v < low:
