@@ -170,3 +170,18 @@ def test_aggregate_and_tables_print_the_planted_numbers(group):
     rows_csv = R.trial_rows({"trials": trials})
     assert [r["rmse"] for r in rows_csv if r["actor"] == "gt"] == RMSE["gt"]
     assert rows_csv[0]["stab_rmse"] == pytest.approx(1.1)  # seed 0 at the top level σ = 0.1
+
+
+def test_the_intervals_cover_a_known_value_at_five_seeds():
+    """Planted data with a known answer: 5 draws of N(0, 1), 60 times; the IQM and mean CIs must
+    contain 0 about as often as RESULTS.md bootstrap_coverage measured (0.83–0.91 for a nominal
+    0.95) — not never (lo/hi swapped, a zero-width or shifted interval), not always (too wide)."""
+    rng = np.random.default_rng(7)
+    hits = {"iqm": 0, "mean": 0}
+    for k in range(60):
+        e = A.estimate(list(rng.normal(0.0, 1.0, 5)), f"coverage/{k}", 200)
+        for m in hits:
+            lo, hi = e[f"{m}_ci"]
+            assert lo <= e[m] <= hi
+            hits[m] += lo <= 0.0 <= hi
+    assert 0.65 <= hits["iqm"] / 60 < 1.0 and 0.65 <= hits["mean"] / 60 < 1.0, hits

@@ -2,16 +2,19 @@
 
     python -m tools.aggregate STUDY_DIR [--reps 2000] [--results DIR]     (or: study STUDY_DIR --aggregate-only)
 
-Reads only files: ``study.json`` and, per finished trial, ``metrics.jsonl`` (final held-out metrics
-= its last evaluation; learning curves = every evaluation), ``reference.json`` (the DLS controller on
-the same held-out targets) and ``study_eval.json`` (stability study, per-episode rows, paths).
+Reads only files: ``study.json`` and, per finished trial, ``metrics.jsonl`` (final metrics
+= its last evaluation on the validation targets; learning curves = every evaluation),
+``reference.json`` (the DLS controller on the same targets); with ``--targets test`` the finals and
+DLS come from ``study_eval.json``, the final evaluation on the test targets and ``study_eval.json`` (stability study, per-episode rows, paths).
 Per group (robot × task × algorithm) and actor, over seeds: IQM and mean of each final metric with
-95 % stratified-bootstrap percentile CIs (rliable, Agarwal et al. 2021), the probability that GT
+95 % stratified-bootstrap percentile CIs (rliable, Agarwal et al. 2021; at n = 5 seeds every
+interval method undercovers, and the percentile one covers the IQM best — 0.88–0.91, RESULTS.md
+bootstrap_coverage — so it stays, and more seeds are the remedy), the probability that GT
 improves on each baseline (and on DLS), performance profiles, and the stability study over σ_q.
 Writes ``STUDY_DIR/aggregate/``: ``aggregate.json`` (deterministic: the bootstrap is seeded, no
 wall-clock in it), ``tables.md``, ``trials.csv`` (per-trial final metrics), and ``figures/*.png``,
-each with the data behind it (``figures/*.json`` and ``.csv``). ``--results DIR`` copies these
-small files (and study.json, timing.json) to DIR.
+each with the data behind it (``figures/*.json`` and ``.csv``). ``--results DIR`` copies the study
+without checkpoints to DIR (``copy_results``), from which ``--aggregate-only`` rebuilds all of it.
 """
 
 from __future__ import annotations
