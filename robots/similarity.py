@@ -31,9 +31,9 @@ from structprior.universal import RANGE_CAP
 SAMPLES = 64
 WEIGHTS = {"length": 1.0, "axes": 0.5, "ranges": 0.25}
 JOINT_COUNT_WEIGHT = 0.05
-# chosen from the registry's own pairs (RESULTS.md arm_similarity: benchmarks/bench_evidence.py arms), in the widest gap of the sorted
-# distances near the bottom: UR5/UR10 0.019, UR5/UR3 0.036, SO-101/SO-100 0.044, iiwa/TIAGo Pro 0.045,
-# UR3/UR10 0.049, Panda/xArm7 0.064 lie below it; the next pair, iiwa/xArm7, is at 0.088
+# chosen from the registry's own pairs (RESULTS.md arm_similarity, bench_evidence.py arms), in the
+# widest gap of the sorted distances near the bottom: UR5/UR10 0.019, UR5/UR3 0.036, SO-101/SO-100
+# 0.044, iiwa/TIAGo Pro 0.045, UR3/UR10 0.049, Panda/xArm7 0.064 lie below it; iiwa/xArm7 is at 0.088
 NEAR_DUPLICATE = 0.075
 
 
