@@ -104,6 +104,14 @@ def test_training_recording(tmp_path):
     # each evaluation's rollout in its own subtree, on its own stretch of control_step
     r1, r2 = (sequence_range(ents[f"/rollouts/eval_{s:09d}/ee_path"], "control_step") for s in (200, 400))
     assert r1 == (0, 200) and r2 == (201, 401)
+    # on `step` the newest evaluation's task shows (issue 31): its whole path at its step, target and
+    # reference too, and its subtree is cleared there only when the next evaluation comes
+    for s in (200, 400):
+        sub = f"/rollouts/eval_{s:09d}"
+        for part in ("ee_path", "target", "reference", "p_ref"):
+            assert sequence_range(ents[f"{sub}/{part}"], "step") == (s, s), (sub, part)
+    assert sequence_range(ents["/rollouts/eval_000000200"], "step") == (400, 400)  # cleared by the next
+    assert sequence_range(ents["/rollouts/eval_000000400"], "step") is None  # the newest stays
     att = tensor_values(ents["/attention/layer0/head2"])
     assert len(att) == 400 and att[0].shape == (7, 7) and np.allclose(att[0].sum(-1), 1.0, atol=1e-5)
     assert_every_3d_entity_has_a_robot_frame(ents, robots.get("iiwa"))

@@ -210,6 +210,12 @@ def log_rollout(rec, env, episode, tree: rru.UrdfTree, actor=None, prefix: str =
         for layer, m in enumerate(step_maps):
             for h in range(m.shape[0]):
                 rec.log(f"attention/layer{layer}/head{h}", rr.Tensor(m[h], dim_names=["i", "j"], value_range=[0, 1]))
+    if step is not None:  # on the step timeline: the whole path and the last p_ref, never cleared there
+        rec.disable_timeline(CONTROL)
+        rec.set_time(STEP, sequence=step)
+        rec.log(f"{prefix}/ee_path", rr.LineStrips3D([arr["p_ee"]]))
+        rec.log(f"{prefix}/p_ref", rr.Points3D(arr["p_ref"][steps - 1 : steps]))
+        rec.disable_timeline(STEP)  # the end-of-episode Clear is for control_step only: on `step` it would win
     rec.set_time(CONTROL, sequence=t0 + steps)
     rec.log(prefix, rr.Clear(recursive=True))
     return episode.metrics()
@@ -270,6 +276,7 @@ class TrainingRecorder:
         self.tree = None
         self.dls: dict | None = None
         self.evaluations = 0
+        self.shown: str | None = None  # the rollout subtree the step timeline shows
 
     def _open(self, step: int, trainer) -> None:
         name = "recording.rrd" if step == 0 else f"recording_from_{step}.rrd"
@@ -304,9 +311,14 @@ class TrainingRecorder:
         if hasattr(actor, "biases"):
             log_biases(rec, actor)
         t0 = self.evaluations * episode_length(trainer.eval_env)
-        log_rollout(rec, trainer.eval_env, episode, self.tree, actor, f"rollouts/eval_{step:09d}", t0, step)
-        self.evaluations += 1
+        prefix = f"rollouts/eval_{step:09d}"
+        log_rollout(rec, trainer.eval_env, episode, self.tree, actor, prefix, t0, step)
+        rec.disable_timeline(CONTROL)
         rec.set_time(STEP, sequence=step)
+        if self.shown is not None:  # on `step`, only the newest evaluation's task shows
+            rec.log(self.shown, rr.Clear(recursive=True))
+        self.shown = prefix
+        self.evaluations += 1
 
     def close(self) -> None:
         if self.rec is not None:
