@@ -101,6 +101,11 @@ def test_training_recording(tmp_path):
         for h in range(4):
             logged = tensor_values(ents[f"/bias/layer{layer}/head{h}"])
             assert len(logged) == 3 and np.allclose(logged[-1], B[layer, h], atol=1e-6)  # start + 2 evaluations
+            # its two parts apart, summing to it (issue 31): the prior's α_h P and the learned tanh Δ_h
+            prior = tensor_values(ents[f"/bias/layer{layer}/prior/head{h}"])[-1]
+            learned = tensor_values(ents[f"/bias/layer{layer}/learned/head{h}"])[-1]
+            assert np.allclose(prior + learned, B[layer, h], atol=1e-6) and np.abs(learned).max() < 1
+            assert "/bias/layer{}/learned_rms/head{}".format(layer, h) in ents
     # each evaluation's rollout in its own subtree, on its own stretch of control_step
     r1, r2 = (sequence_range(ents[f"/rollouts/eval_{s:09d}/ee_path"], "control_step") for s in (200, 400))
     assert r1 == (0, 200) and r2 == (201, 401)

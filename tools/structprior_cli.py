@@ -105,7 +105,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     import robots
     from envs import TrackingEnv
     from envs.dls import DLSController
-    from tools.viz import inspect_recording
+    from tools.viz_inspect import inspect_recording
 
     if args.episodes <= 0:
         raise StructPriorError(f"--episodes must be positive, got {args.episodes}")

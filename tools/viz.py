@@ -8,7 +8,7 @@ Every recording carries a default blueprint, so it opens laid out as one would b
   plot on the ``step`` timeline; the held-out success, RMSE and max deviation beside the DLS
   controller's line on the same targets; each layer/head's B_h; each evaluation's rollout
   replayable on the ``control_step`` timeline, with the GT actor's attention per layer and head.
-- :func:`inspect_recording` (``structprior inspect``): one saved policy's episodes on
+- :func:`tools.viz_inspect.inspect_recording` (``structprior inspect``): one saved policy's episodes on
   ``control_step``, each in its own subtree, the biases as fixed tensors.
 
 Conventions (method §4): every matrix — P, B_h, attention — is shown with row i (the query
@@ -34,7 +34,6 @@ import rerun.blueprint as rrb  # noqa: E402
 import rerun.urdf as rru  # noqa: E402
 import torch  # noqa: E402
 
-import robots  # noqa: E402
 from structprior.meshes import mesh_safe_urdf  # noqa: E402
 
 MATRICES = {"D": "path distance", "C": "range coupling", "S": "symmetry", "P": "P = C − D + S"}
@@ -135,9 +134,11 @@ def log_matrix(rec: rr.RecordingStream, path: str, m: np.ndarray, vmax: float | 
     rec.log(path, rr.Tensor(m, dim_names=["i", "j"], value_range=rng), static=static)
 
 
-def matrix_view(origin: str, name: str) -> rrb.TensorView:
+def matrix_view(origin: str, name: str, colormap: str = "CyanToYellow") -> rrb.TensorView:
+    """A matrix tile; the default colour map is diverging (signed P, B_h: 0 in the middle of the shared
+    range), attention's is sequential (weights ≥ 0)."""
     return rrb.TensorView(origin=origin, name=name, slice_selection=ROW_I_COL_J, view_fit="FillKeepAspectRatio",
-                          scalar_mapping=rrb.TensorScalarMapping(colormap="turbo"))
+                          scalar_mapping=rrb.TensorScalarMapping(colormap=colormap))
 
 
 # --- GT internals ------------------------------------------------------------------------------------
@@ -149,26 +150,39 @@ def gt_shape(actor) -> tuple[int, int]:
 
 
 def log_biases(rec: rr.RecordingStream, actor: torch.nn.Module, static: bool = False) -> None:
-    """Every layer's and head's B_h = α_h P + tanh(Δ_h), and α_h, at the current time."""
+    """Every layer's and head's B_h = α_h P + tanh(Δ_h) and its two parts apart (``…/prior/headH`` =
+    α_h P, ``…/learned/headH`` = tanh Δ_h: what training changed), all on one symmetric colour range
+    shared with each other (so heads and layers compare), and, over time, α_h and the learned part's
+    size RMS(tanh Δ_h) — how far each head moved from its prior term."""
     with torch.no_grad():
-        for layer, mod in enumerate(actor.biases):
-            B = mod().cpu().numpy()
+        parts = []
+        for mod in actor.biases:
+            prior = (mod.alpha[:, None, None] * mod.P).cpu().numpy()
+            learned = torch.tanh(mod.delta).cpu().numpy()
+            parts.append((mod, prior + learned, prior, learned))
+        vmax = max(float(np.abs(m).max()) for _, *ms in parts for m in ms) or 1.0
+        for layer, (mod, B, prior, learned) in enumerate(parts):
             for h in range(B.shape[0]):
-                log_matrix(rec, f"bias/layer{layer}/head{h}", B[h], static=static)
+                log_matrix(rec, f"bias/layer{layer}/head{h}", B[h], vmax, static=static)
+                log_matrix(rec, f"bias/layer{layer}/prior/head{h}", prior[h], vmax, static=static)
+                log_matrix(rec, f"bias/layer{layer}/learned/head{h}", learned[h], vmax, static=static)
                 if not static:
                     rec.log(f"bias/layer{layer}/alpha/head{h}", rr.Scalars(float(mod.alpha[h])))
+                    rms = float(np.sqrt(np.mean(learned[h] ** 2)))
+                    rec.log(f"bias/layer{layer}/learned_rms/head{h}", rr.Scalars(rms))
 
 
 def bias_grid(layers: int, heads: int) -> rrb.Grid:
     return rrb.Grid(
-        *[matrix_view(f"bias/layer{l}/head{h}", f"B l{l} h{h}") for l in range(layers) for h in range(heads)],
+        *[matrix_view(f"bias/layer{l}/head{h}", f"B · layer {l} · head {h}") for l in range(layers)
+          for h in range(heads)],
         grid_columns=heads, name="structural biases B_h",
     )
 
 
 def attention_grid(layers: int, heads: int) -> rrb.Grid:
     return rrb.Grid(
-        *[matrix_view(f"attention/layer{l}/head{h}", f"attn l{l} h{h}")
+        *[matrix_view(f"attention/layer{l}/head{h}", f"attention · layer {l} · head {h}", "Viridis")
           for l in range(layers) for h in range(heads)],
         grid_columns=heads, name="attention (row i attends to column j)",
     )
@@ -205,11 +219,16 @@ def log_rollout(rec, env, episode, tree: rru.UrdfTree, actor=None, prefix: str =
     rec.send_columns(f"{prefix}/p_ref", times, rr.Points3D.columns(positions=arr["p_ref"][:steps]))
     rec.log(f"{prefix}/ee_path", rr.LineStrips3D.from_fields(radii=0.004, colors=COLORS["ee"]), static=True)
     rec.log(f"{prefix}/p_ref", rr.Points3D.from_fields(radii=0.01, colors=COLORS["reference"]), static=True)
-    for k, step_maps in enumerate(zip(*(_attention(actor, seen) or ()))):  # Tensors cannot go as columns
+    maps = _attention(actor, seen) or []
+    # one range per layer over the whole episode, from 0 to its largest weight: on [0, 1] rows near 1/N
+    # all read alike, and a range per step would make steps incomparable
+    tops = [max(float(m.max()), 1e-6) for m in maps]
+    for k, step_maps in enumerate(zip(*maps)):  # Tensors cannot go as columns
         rec.set_time(CONTROL, sequence=t0 + k)
         for layer, m in enumerate(step_maps):
             for h in range(m.shape[0]):
-                rec.log(f"attention/layer{layer}/head{h}", rr.Tensor(m[h], dim_names=["i", "j"], value_range=[0, 1]))
+                rec.log(f"attention/layer{layer}/head{h}",
+                        rr.Tensor(m[h], dim_names=["i", "j"], value_range=[0, tops[layer]]))
     if step is not None:  # on the step timeline: the whole path and the last p_ref, never cleared there
         rec.disable_timeline(CONTROL)
         rec.set_time(STEP, sequence=step)
@@ -250,6 +269,7 @@ def training_blueprint(reach: float, layers: int, heads: int) -> rrb.Blueprint:
     plots = [whole_run_plot(f"train/{k}", k) for k in TRAIN_SCALARS]
     plots += [whole_run_plot(f"eval/{k}", f"{k} (policy, DLS)") for k in EVAL_METRICS]
     plots += [whole_run_plot(f"bias/layer{l}/alpha", f"α_h layer {l}") for l in range(layers)]
+    plots += [whole_run_plot(f"bias/layer{l}/learned_rms", f"RMS tanh Δ_h, layer {l}") for l in range(layers)]
     right = [rrb.Grid(*plots, name="training")]
     if layers:
         right.append(rrb.Horizontal(bias_grid(layers, heads), attention_grid(layers, heads)))  # both in view, no tab
@@ -335,51 +355,3 @@ def _dls_metrics(trainer) -> dict | None:
     episodes = max(1, int(getattr(trainer.cfg, "eval_episodes", 1)))
     summary = summarize(r.metrics() for r in run_episodes(env, DLSController.for_env(env), episodes))
     return {k: summary[k]["mean"] for k in EVAL_METRICS}
-
-
-# --- inspect -----------------------------------------------------------------------------------------
-def inspect_blueprint(reach: float, layers: int, heads: int) -> rrb.Blueprint:
-    robot = robot_view("rollouts", reach, ["+ /**", "- /bias/**", "- /attention/**", "- /metrics"])
-    parts = [rrb.TextDocumentView(origin="metrics", name="episodes")]
-    if layers:
-        parts = [attention_grid(layers, heads), bias_grid(layers, heads), *parts]
-    right = rrb.Vertical(*parts, row_shares=[3, 3, 1][-len(parts):])
-    return rrb.Blueprint(
-        rrb.Horizontal(robot, right, column_shares=[3, 2] if layers else [4, 1]),
-        rrb.TimePanel(timeline=CONTROL, state="expanded", play_state="playing", loop_mode="all"),
-        rrb.SelectionPanel(state="collapsed"),
-        rrb.BlueprintPanel(state="collapsed"),
-    )
-
-
-def inspect_recording(
-    policy, actor, spec: robots.RobotSpec, out: str | Path, episodes: int = 1, task=None
-) -> list[dict]:
-    """`structprior inspect`: episode e under ``episodes/episode_e``, played on ``control_step``."""
-    from envs import TrackingEnv
-    from envs.evaluation import HELD_OUT_SEED, run_episode
-
-    env = TrackingEnv(spec, task)
-    layers, heads = gt_shape(actor)
-    rec = open_recording(out, f"inspect_{spec.name}", inspect_blueprint(float(np.sum(env.chain.link_lengths)),
-                                                                        layers, heads))
-    tree = log_urdf(rec, spec.urdf, spec.package_dirs)
-    if layers:
-        log_biases(rec, actor, static=True)  # a saved policy's biases are fixed: visible at any time
-    rows = []
-    try:
-        for e in range(episodes):
-            ep = run_episode(env, policy, HELD_OUT_SEED + e)
-            rows.append(log_rollout(rec, env, ep, tree, actor, f"episodes/episode_{e}", e * episode_length(env)))
-    finally:
-        env.close()
-    rec.log("metrics", rr.TextDocument(_episode_table(rows), media_type="text/markdown"), static=True)
-    rec.flush()
-    return rows
-
-
-def _episode_table(rows: list[dict]) -> str:
-    lines = ["| episode | success | RMSE mm | max dev mm |", "|---|---|---|---|"]
-    lines += [f"| {i} | {m['success']:.0f} | {m['rmse'] * 1000:.1f} | {m['max_deviation'] * 1000:.1f} |"
-              for i, m in enumerate(rows)]
-    return "\n".join(lines)
