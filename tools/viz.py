@@ -277,7 +277,7 @@ def training_blueprint(reach: float, layers: int, heads: int) -> rrb.Blueprint:
                                                        "- /attention/**"])
     return rrb.Blueprint(
         rrb.Horizontal(robot, rrb.Vertical(*right, row_shares=[3, 2][: len(right)]), column_shares=[2, 3]),
-        rrb.TimePanel(timeline=STEP, state="expanded", play_state="following"),  # opens at the newest step
+        rrb.TimePanel(timeline=STEP, state="collapsed", play_state="following"),  # opens at the newest step
         rrb.SelectionPanel(state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
     )

@@ -32,7 +32,7 @@ def inspect_blueprint(reach: float, layers: int, heads: int) -> rrb.Blueprint:
     right = rrb.Vertical(*parts, row_shares=[3, 3, 1][-len(parts):])
     return rrb.Blueprint(
         rrb.Horizontal(robot, right, column_shares=[3, 2] if layers else [4, 1]),
-        rrb.TimePanel(timeline=CONTROL, state="expanded", play_state="playing", loop_mode="all"),
+        rrb.TimePanel(timeline=CONTROL, state="collapsed", play_state="playing", loop_mode="all"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
     )
