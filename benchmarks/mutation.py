@@ -60,7 +60,7 @@ TESTS = [
 # functions that draw, parse a command line or copy files: no equation in them. Their mutants are run
 # and shown in the "whole module" rows; the "maths" rows leave them out.
 NOT_MATHS = {
-    "tools/aggregate.py": ("fig_*", "write_figures", "_plt", "_dump", "_main", "aggregate_study", "copy_results",
+    "tools/aggregate.py": ("fig_*", "write_figures", "_plt", "_dump", "_main", "aggregate_study",
                            "_write_csv", "violin_data", "paths_data", "load_study", "_rows", "_json"),
 }  # fmt: skip
 EQUIVALENT = ROOT / "benchmarks" / "mutation_equivalent.toml"

@@ -14,7 +14,7 @@ improves on each baseline (and on DLS), performance profiles, and the stability 
 Writes ``STUDY_DIR/aggregate/``: ``aggregate.json`` (deterministic: the bootstrap is seeded, no
 wall-clock in it), ``tables.md``, ``trials.csv`` (per-trial final metrics), and ``figures/*.png``,
 each with the data behind it (``figures/*.json`` and ``.csv``). ``--results DIR`` copies the study
-without checkpoints to DIR (``copy_results``), from which ``--aggregate-only`` rebuilds all of it.
+without checkpoints to DIR (``tools.study_results.copy_results``), from which ``--aggregate-only`` rebuilds all of it.
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
-import shutil
 import sys
 import zlib
 from pathlib import Path
@@ -33,6 +32,7 @@ from agents.runlog import read_json, read_jsonl
 from structprior.errors import StructPriorError, printable
 from structprior.files import atomic_write_text
 from tools.common import check_reps, run_cli
+from tools.study_results import check_results_dir, copy_results
 
 SCHEMA = "structprior.study_aggregate"
 VERSION = 1
@@ -344,39 +344,6 @@ def aggregate_study(study_dir: str | Path, reps: int = 2000, results: str | Path
     if results is not None:
         copy_results(study_dir, Path(results))
     return agg | {"table": table, "out": str(out)}
-
-
-def check_results_dir(study_dir: Path, results: Path) -> None:
-    """``--results`` is a folder of its own: not the study, nor inside or above it (the copy would
-    write over the files it reads), and not a file. Checked before anything is written."""
-    res, study = results.resolve(), study_dir.resolve()
-    if res == study or study in res.parents or res in study.parents:
-        raise StructPriorError(f"--results {results} is the study folder, inside it or above it; "
-                               "give a folder of its own (e.g. results/NAME)")  # fmt: skip
-    if results.exists() and not results.is_dir():
-        raise StructPriorError(f"--results {results} is a file; give a folder")
-
-
-RAW_FILES = ("config.json", "metrics.jsonl", "reference.json", "study_eval.json")  # per trial: all aggregate reads
-
-
-def copy_results(study_dir: Path, results: Path) -> None:
-    """The study without its checkpoints into ``results``: study.json, timing.json, each finished
-    trial's :data:`RAW_FILES` and the aggregate — a folder that ``study RESULTS --aggregate-only``
-    rebuilds the aggregate from (issue 26: every headline regenerable from committed files)."""
-    from tools.study_plan import STUDY_FILE, trial_dir
-
-    if results.exists() and not results.is_dir():
-        raise StructPriorError(f"--results {results} is a file; give a folder")
-    files = [study_dir / STUDY_FILE, study_dir / "timing.json"]
-    for name in read_json(study_dir / STUDY_FILE)["trials"]:
-        files += [trial_dir(study_dir, name) / f for f in RAW_FILES]
-    files += sorted(f for f in (study_dir / "aggregate").rglob("*") if f.is_file())
-    for f in files:
-        if f.is_file() and not f.is_symlink():
-            dst = results / f.relative_to(study_dir)
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(f, dst)
 
 
 def _main(argv: list[str] | None = None) -> int:

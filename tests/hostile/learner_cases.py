@@ -77,7 +77,7 @@ def init_from_a_checkpoint_file(tmp: Path) -> Result:
 
 @case(11)
 def results_folder_is_the_study(tmp: Path) -> Result:
-    from tools.aggregate import check_results_dir
+    from tools.study_results import check_results_dir
 
     (tmp / "st").mkdir()
     return api(lambda: check_results_dir(tmp / "st", tmp / "st" / "aggregate" / ".."))
