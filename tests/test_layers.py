@@ -39,3 +39,16 @@ def test_the_checker_sees_a_lazy_import(tmp_path):
     f = tmp_path / "m.py"
     f.write_text("def f():\n    from tools.config import preset\n    import envs.task\n")
     assert imported(f) == {"tools", "envs"}
+
+
+def test_no_command_shadows_a_dependency_s_command():
+    """Ray installs a `tune` command: a project command of the same name is overwritten by whichever package
+    installs last, so the README's command would run the wrong program."""
+    import tomllib
+    from importlib.metadata import distributions
+
+    ours = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"])
+    theirs = {ep.name: d.metadata["Name"] for d in distributions() if d.metadata["Name"] != "structprior"
+              for ep in d.entry_points if ep.group == "console_scripts"}
+    clashes = {name: theirs[name] for name in ours & set(theirs)}
+    assert not clashes, f"commands also installed by a dependency: {clashes}"

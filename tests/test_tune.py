@@ -1,4 +1,4 @@
-"""`tune`: Ray Tune with Optuna's TPE and ASHA over one learner's settings, on the validation targets
+"""`structprior-tune`: Ray Tune with Optuna's TPE and ASHA over one learner's settings, on the validation targets
 (issue 26, item 3): a bad search file is one line; a real search's sampled settings reach each
 trial's run, every evaluation is reported, and the best is the best by the metric."""
 

@@ -286,7 +286,7 @@ def parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(prog="study", formatter_class=SettingsHelp, description=__doc__.split("\n")[0],
                                 epilog="Evidence (issue 26): tune each compared learner alike on the validation "
-                                       "targets first (tune SEARCH.toml --out DIR; benchmarks/tuning/*.toml, one "
+                                       "targets first (structprior-tune SEARCH.toml --out DIR; benchmarks/tuning/*.toml, one "
                                        "budget), then report the tuned settings once, with fresh seeds, on the test "
                                        "targets: study DIR --config STUDY.toml --targets test --results results/NAME "
                                        "(benchmarks/study_headline.py does both of the last).")  # fmt: skip

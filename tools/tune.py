@@ -1,4 +1,4 @@
-"""`tune SEARCH.toml --out DIR`: tune one learner's settings on the validation targets with Ray Tune —
+"""`structprior-tune SEARCH.toml --out DIR`: tune one learner's settings on the validation targets with Ray Tune —
 Optuna's TPE sampler proposes settings, ASHA stops the weak trials early — on one budget of
 training time, so that every learner of a comparison is tuned alike (issue 26, item 3).
 
@@ -221,7 +221,7 @@ def _plain(x):
 
 
 def _main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="tune", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="structprior-tune", description=__doc__.split("\n")[0])
     p.add_argument("search", type=Path, metavar="SEARCH.toml")
     p.add_argument("--out", type=Path, required=True, help="folder for the trials and tune.json")
     p.add_argument("--workers", type=int, default=2, help="trials at a time (one CPU each)")
@@ -235,7 +235,7 @@ def _main(argv: list[str] | None = None) -> int:
     return 0
 
 
-main = run_cli(_main, "tune")
+main = run_cli(_main, "structprior-tune")
 
 if __name__ == "__main__":
     sys.exit(main())
