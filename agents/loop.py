@@ -17,7 +17,7 @@ one that does not fit before it loads any of it.
 
 Callbacks (as in Stable-Baselines3): objects with any of ``start(loop)``, ``scalars(step, row)``,
 ``evaluation(step, loop, row, episode)`` and ``close()``; one that returns ``False`` from
-``scalars`` or ``evaluation`` stops the run at its next checkpoint (``tools.viz.TrainingRecorder``
+``scalars`` or ``evaluation`` stops the run at its next checkpoint (``tools.viz_train.TrainingRecorder``
 is one). Setting ``stop_requested`` does the same (``train`` does on SIGINT/SIGTERM).
 
 Time: ``wall_s`` in metrics.jsonl is the run's wall-clock so far (all sessions), ``train_s`` the

@@ -21,7 +21,7 @@ from results import recorded
 
 from tools.config import preset
 from tools.trainer import build_trainer, resolve_config
-from tools.viz import TrainingRecorder
+from tools.viz_train import TrainingRecorder
 
 
 class Timed:

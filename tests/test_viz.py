@@ -16,13 +16,27 @@ from conftest import quick_train as train_main
 import robots
 from structprior import StructuralPrior
 from tools.structprior_cli import main as sp_main
-from tools.viz_read import columns, frames, read_blueprint, read_recording, sequence_range, tensor_values
+from tools.viz_read import (
+    columns,
+    depth_images,
+    frames,
+    labels,
+    read_blueprint,
+    read_recording,
+    sequence_range,
+    tensor_values,
+)
 
 SPATIAL = ("Points3D:positions", "LineStrips3D:strips", "Asset3D:blob", "Mesh3D:vertex_positions")
 
 
 def _views(rrd) -> dict[str, dict]:
     return {v["origin"]: v for v in read_blueprint(rrd)["views"]}
+
+
+def _text(batches: list) -> str:
+    return "".join(str(v) for rb in batches if "TextDocument:text" in rb.schema.names
+                   for v in rb.column("TextDocument:text").to_pylist())
 
 
 def _link_frames(spec: robots.RobotSpec) -> set[str]:
@@ -105,7 +119,7 @@ def test_training_recording(tmp_path):
             prior = tensor_values(ents[f"/bias/layer{layer}/prior/head{h}"])[-1]
             learned = tensor_values(ents[f"/bias/layer{layer}/learned/head{h}"])[-1]
             assert np.allclose(prior + learned, B[layer, h], atol=1e-6) and np.abs(learned).max() < 1
-            assert "/bias/layer{}/learned_rms/head{}".format(layer, h) in ents
+            assert f"/bias/layer{layer}/learned_rms/head{h}" in ents
     # each evaluation's rollout in its own subtree, on its own stretch of control_step
     r1, r2 = (sequence_range(ents[f"/rollouts/eval_{s:09d}/ee_path"], "control_step") for s in (200, 400))
     assert r1 == (0, 200) and r2 == (201, 401)
@@ -120,16 +134,30 @@ def test_training_recording(tmp_path):
     att = tensor_values(ents["/attention/layer0/head2"])
     assert len(att) == 400 and att[0].shape == (7, 7) and np.allclose(att[0].sum(-1), 1.0, atol=1e-5)
     assert_every_3d_entity_has_a_robot_frame(ents, robots.get("iiwa"))
+    # the labelled panel per layer (issue 31): parts down (B_h, α_h P, tanh Δ_h), heads across, one range
+    for layer in range(2):
+        panel = f"/bias_panel/layer{layer}"
+        for h in range(4):
+            shown = [depth_images(ents[f"{panel}/r{r}c{h}"])[-1] for r in range(3)]
+            assert len(depth_images(ents[f"{panel}/r0c{h}"])) == 3  # start + 2 evaluations, on `step`
+            assert np.allclose(shown[0][0], B[layer, h], atol=1e-6)
+            assert np.allclose(shown[1][0] + shown[2][0], B[layer, h], atol=1e-5)
+            assert {rng for _, rng in shown} == {shown[0][1]} and shown[0][1][0] == -shown[0][1][1]
+        assert labels(ents[f"{panel}/labels/i0"]) == [str(k) for k in range(1, 8)]  # iiwa joints 1…7
+        assert labels(ents[f"{panel}/labels/rows"]) == ["B_h", "α_h P", "tanh Δ_h"]
+        assert labels(ents[f"{panel}/labels/heads"]) == [f"head {h}" for h in range(4)]
+    ranges = {depth_images(ents[f"/bias_panel/layer{layer}/r0c0"])[-1][1] for layer in range(2)}
+    assert len(ranges) == 1  # both layers on one scale
     bp = read_blueprint(rrd)
     assert bp["timeline"] == "step"
     assert "Tabs" not in bp["containers"] and "Grid" in bp["containers"]  # every view in sight, no click needed
-    views = {v["origin"]: v["kind"] for v in bp["views"]}
-    for origin in ("train/return", "train/critic_loss", "train/actor_loss", "eval/success", "eval/rmse",
-                   "eval/max_deviation", "bias/layer0/alpha", "bias/layer1/alpha"):
-        assert views[origin] == "TimeSeries", origin
+    views = {v["origin"]: v for v in bp["views"]}
+    for origin in ("train/return", "train/critic_loss", "train/actor_loss", "eval/success", "eval/tracked",
+                   "eval/rmse", "eval/max_deviation", "bias/layer0/alpha", "bias/layer1/learned_rms"):
+        assert views[origin]["kind"] == "TimeSeries", origin
     for layer in range(2):
-        for h in range(4):
-            assert views[f"bias/layer{layer}/head{h}"] == views[f"attention/layer{layer}/head{h}"] == "Tensor"
+        assert views[f"bias_panel/layer{layer}"]["kind"] == "2D"
+        assert views[f"bias_panel/layer{layer}"]["name"].startswith(f"layer {layer}: B_h")
 
 
 @pytest.mark.parametrize("robot", robots.names())
@@ -164,7 +192,14 @@ def test_inspect_saved_gt_policy_on_other_arms(robot, tmp_path, capsys):
     # a saved policy's biases are static: visible at every time, not only on log_time
     assert sequence_range(ents["/bias/layer0/head0"], "log_time") is None
     views = _views(out)
-    assert views["attention/layer1/head3"]["kind"] == views["bias/layer1/head3"]["kind"] == "Tensor"
+    for layer in range(2):  # attention over the biases, a labelled panel per layer
+        assert views[f"attention_panel/layer{layer}"]["kind"] == views[f"bias_panel/layer{layer}"]["kind"] == "2D"
+    maps = depth_images(ents["/attention_panel/layer1/r0c3"])
+    assert len(maps) == 200 and all(np.allclose(m.sum(-1), 1.0, atol=1e-5) for m, _ in maps)
+    top = max(float(m.max()) for h in range(4) for m, _ in depth_images(ents[f"/attention_panel/layer1/r0c{h}"]))
+    assert {rng for _, rng in maps} == {(0.0, top)}  # one range per layer: [0, its largest weight in the episode]
+    assert len(labels(ents["/attention_panel/layer0/labels/j"])) == 4 * n
+    assert "| 0 |" in _text(ents["/metrics"])  # the episodes table
 
 
 def test_matrix_views_put_row_i_down_column_j_across(tmp_path, capsys):

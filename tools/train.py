@@ -198,7 +198,7 @@ def start(args, cfg: RunConfig, run_dir: Path, ck: dict | None, init: dict | Non
         else:
             print(f"resuming {run_dir} at step {trainer.step}")
         if args.rerun:
-            from tools.viz import TrainingRecorder
+            from tools.viz_train import TrainingRecorder
 
             trainer.callbacks.append(TrainingRecorder(run_dir, cfg))
     except BaseException:

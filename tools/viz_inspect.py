@@ -12,11 +12,11 @@ import rerun.blueprint as rrb
 import robots
 from tools.viz import (
     CONTROL,
-    attention_grid,
-    bias_grid,
     episode_length,
     gt_shape,
+    gt_views,
     log_biases,
+    log_gt_layout,
     log_rollout,
     log_urdf,
     open_recording,
@@ -24,14 +24,23 @@ from tools.viz import (
 )
 
 
-def inspect_blueprint(reach: float, layers: int, heads: int) -> rrb.Blueprint:
-    robot = robot_view("rollouts", reach, ["+ /**", "- /bias/**", "- /attention/**", "- /metrics"])
-    parts = [rrb.TextDocumentView(origin="metrics", name="episodes")]
-    if layers:
-        parts = [attention_grid(layers, heads), bias_grid(layers, heads), *parts]
-    right = rrb.Vertical(*parts, row_shares=[3, 3, 1][-len(parts):])
+def inspect_blueprint(names, reach: float, layers: int, heads: int, focus: np.ndarray | None = None,
+                      episodes: int = 1) -> rrb.Blueprint:
+    """Left: the rollouts in 3-D over the episodes table (a row per episode, all in view); right, for a GT
+    actor: the attention of the current ``control_step`` per layer, over the fixed biases per layer."""
+    robot = robot_view("rollouts", reach, ["+ /**", "- /bias/**", "- /bias_panel/**", "- /attention/**",
+                                           "- /attention_panel/**", "- /metrics"], focus)
+    table = rrb.TextDocumentView(origin="metrics", name="episodes")
+    left = rrb.Vertical(robot, table, row_shares=[6, min(1 + 0.5 * episodes, 4)])
+    if not layers:
+        return _blueprint(left)
+    right = rrb.Vertical(*gt_views(names, layers, heads, attention_first=True), row_shares=[2, 3])
+    return _blueprint(rrb.Horizontal(left, right, column_shares=[2, 3]))
+
+
+def _blueprint(root) -> rrb.Blueprint:
     return rrb.Blueprint(
-        rrb.Horizontal(robot, right, column_shares=[3, 2] if layers else [4, 1]),
+        root,
         rrb.TimePanel(timeline=CONTROL, state="collapsed", play_state="playing", loop_mode="all"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
@@ -46,17 +55,18 @@ def inspect_recording(
     from envs.evaluation import HELD_OUT_SEED, run_episode
 
     env = TrackingEnv(spec, task)
-    layers, heads = gt_shape(actor)
-    rec = open_recording(out, f"inspect_{spec.name}", inspect_blueprint(float(np.sum(env.chain.link_lengths)),
-                                                                        layers, heads))
-    tree = log_urdf(rec, spec.urdf, spec.package_dirs)
-    if layers:
-        log_biases(rec, actor, static=True)  # a saved policy's biases are fixed: visible at any time
-    rows = []
     try:
-        for e in range(episodes):
-            ep = run_episode(env, policy, HELD_OUT_SEED + e)
-            rows.append(log_rollout(rec, env, ep, tree, actor, f"episodes/episode_{e}", e * episode_length(env)))
+        runs = [run_episode(env, policy, HELD_OUT_SEED + e) for e in range(episodes)]
+        focus = np.vstack([np.vstack([r.arrays()["p_ee"], r.arrays()["goal"][None]]) for r in runs])
+        layers, heads = gt_shape(actor)
+        bp = inspect_blueprint(env.chain.names, float(np.sum(env.chain.link_lengths)), layers, heads, focus, episodes)
+        rec = open_recording(out, f"inspect_{spec.name}", bp)
+        tree = log_urdf(rec, spec.urdf, spec.package_dirs)
+        if layers:
+            log_gt_layout(rec, env.chain.names, layers, heads)
+            log_biases(rec, actor, static=True)  # a saved policy's biases are fixed: visible at any time
+        rows = [log_rollout(rec, env, ep, tree, actor, f"episodes/episode_{e}", e * episode_length(env))
+                for e, ep in enumerate(runs)]
     finally:
         env.close()
     rec.log("metrics", rr.TextDocument(_episode_table(rows), media_type="text/markdown"), static=True)
@@ -65,7 +75,7 @@ def inspect_recording(
 
 
 def _episode_table(rows: list[dict]) -> str:
-    lines = ["| episode | success | RMSE mm | max dev mm |", "|---|---|---|---|"]
-    lines += [f"| {i} | {m['success']:.0f} | {m['rmse'] * 1000:.1f} | {m['max_deviation'] * 1000:.1f} |"
-              for i, m in enumerate(rows)]
+    lines = ["| episode | tracked | success | RMSE mm | max dev mm |", "|---|---|---|---|---|"]
+    lines += [f"| {i} | {m.get('tracked', float('nan')):.0f} | {m['success']:.0f} | {m['rmse'] * 1000:.1f} "
+              f"| {m['max_deviation'] * 1000:.1f} |" for i, m in enumerate(rows)]
     return "\n".join(lines)

@@ -60,7 +60,7 @@ def log_prior_recording(prior: StructuralPrior, path: str | Path) -> None:
         log_matrix(rec, f"prior/{key}", m, vmax, static=True)
         png = heatmap_png(m, names, f"{key}: {title}", vmax)
         rec.log(f"prior/heatmap/{key}", rr.EncodedImage(contents=png, media_type="image/png"), static=True)
-    rec.log("prior/w", rr.BarChart(prior.w), static=True)
+    rec.log("prior/w", rr.BarChart(prior.w, abscissa=np.arange(1, prior.n + 1)), static=True)  # joints 1…n, as in the table
     urdf = Path(prior.source.get("urdf", ""))
     frame = prior.source.get("base") or "world"
     if urdf.is_file():
@@ -70,11 +70,12 @@ def log_prior_recording(prior: StructuralPrior, path: str | Path) -> None:
         log_pose(rec, tree, names, prior.source.get("q_ref", np.zeros(prior.n)))
     origins = prior.origins
     on_base = rr.CoordinateFrame(frame)
-    rec.log("chain/joint_origins", rr.Points3D(origins[:-1], labels=list(names), radii=0.015,
+    # wider than the links' meshes are thick, so the chain shows over them; labels draw on top
+    rec.log("chain/joint_origins", rr.Points3D(origins[:-1], labels=list(names), radii=0.03,
                                                colors=COLORS["chain"]), on_base, static=True)
-    rec.log("chain/ee", rr.Points3D(origins[-1:], labels=[prior.source.get("ee", "ee")], radii=0.015),
+    rec.log("chain/ee", rr.Points3D(origins[-1:], labels=[prior.source.get("ee", "ee")], radii=0.03),
             on_base, static=True)
-    rec.log("chain/links", rr.LineStrips3D([origins], radii=0.004, colors=COLORS["chain"]), on_base, static=True)
+    rec.log("chain/links", rr.LineStrips3D([origins], radii=0.012, colors=COLORS["chain"]), on_base, static=True)
     rec.flush()
     del rec
 

@@ -92,3 +92,25 @@ def tensor_values(batches: list) -> list[np.ndarray]:
             for t in row or []:
                 out.append(np.asarray(t["buffer"], dtype=float).reshape(t["shape"]))
     return out
+
+
+def depth_images(batches: list) -> list[tuple[np.ndarray, tuple[float, float]]]:
+    """Every float32 depth image logged to one entity, in row order: (values (H, W), depth range)."""
+    out = []
+    for rb in batches:
+        if "DepthImage:buffer" not in rb.schema.names:
+            continue
+        rows = zip(rb.column("DepthImage:buffer").to_pylist(), rb.column("DepthImage:format").to_pylist(),
+                   rb.column("DepthImage:depth_range").to_pylist())
+        for buf, fmt, rng in rows:
+            if buf:
+                f = fmt[0]
+                values = np.frombuffer(bytes(buf[0]), dtype=np.float32).reshape(f["height"], f["width"])
+                out.append((values, tuple(rng[0])))
+    return out
+
+
+def labels(batches: list) -> list[str]:
+    """The text labels of an entity's newest row of points."""
+    rows = [r for rb in batches if "Points2D:labels" in rb.schema.names for r in rb.column("Points2D:labels").to_pylist()]
+    return list(rows[-1]) if rows else []
