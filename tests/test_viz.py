@@ -208,3 +208,51 @@ def test_matrix_views_put_row_i_down_column_j_across(tmp_path, capsys):
     assert sp_main(["build", "iiwa", "--out", str(tmp_path / "p.json"), "--rerun", str(out)]) == 0
     tensor_views = [v for v in read_blueprint(out)["views"] if v["kind"] == "Tensor"]
     assert len(tensor_views) == 4 and all(v["slice"] == {"width": 1, "height": 0} for v in tensor_views)
+
+
+def test_inspect_figure_of_the_biases(tmp_path, capsys):
+    """`inspect RUN --figure F.png` (issue 31, item 5): P, α_h P, tanh Δ_h and the mean attention per layer and head."""
+    from PIL import Image
+
+    from tools.evaluate import load_policy
+    from tools.viz_figure import biases_figure, mean_attention
+
+    run = tmp_path / "gt"
+    args = ["--steps", "200", "--warmup", "200", "--eval-every", "200", "--eval-episodes", "1"]
+    assert train_main(["--actor", "gt", "--device", "cpu", "--out", str(run), *args]) == 0
+    fig_path = tmp_path / "biases.png"
+    assert sp_main(["inspect", str(run), "--episodes", "2", "--out", str(tmp_path / "i.rrd"),
+                    "--figure", str(fig_path)]) == 0
+    with Image.open(fig_path) as im:
+        assert im.format == "PNG" and im.width > 1000 and im.height > 1000
+    policy, _, _ = load_policy(str(run))
+    from envs import TrackingEnv
+    from envs.evaluation import run_episodes
+
+    env = TrackingEnv(robots.get("iiwa"))
+    episodes, names = run_episodes(env, policy, 2), env.chain.names
+    env.close()
+    att = mean_attention(policy.actor, episodes)
+    assert len(att) == 2 and att[0].shape == (4, 7, 7) and np.allclose(att[1].sum(-1), 1.0, atol=1e-5)
+    fig = biases_figure(policy.actor, names, att, "iiwa")
+    titles = {ax.get_title() for ax in fig.axes}
+    for layer in range(2):
+        for h in range(4):
+            alpha = float(policy.actor.biases[layer].alpha[h])
+            assert f"L{layer} · head {h}: α_h P, α = {alpha:.2f}" in titles
+            assert f"L{layer} · head {h}: mean attention" in titles
+            assert any(t.startswith(f"L{layer} · head {h}: tanh Δ_h, RMS") for t in titles)
+    assert "P (prior)" in titles
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["inspect", "dls", "--figure", "F.png"], "has none"),
+    (["inspect", "dls", "--figure", "F.txt"], "name a .png, .pdf, .svg file"),
+    (["inspect", "dls", "--out", "same.png", "--figure", "same.png"], "one would overwrite the other"),
+])
+def test_inspect_figure_refusals(argv, says, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert sp_main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0], err
+    assert not list(tmp_path.iterdir())  # nothing written

@@ -5,7 +5,8 @@
 
 Makes ``prior.rrd`` (``structprior build ROBOT --rerun``), a training recording (``train --rerun``
 of GT on the tracking task in the twin, by ``--algo``, ``--train-steps`` long) and an ``inspect`` recording of
-``--run`` (default: that fresh run), then opens each in the native viewer with ``rerun FILE
+``--run`` (default: that fresh run) with its ``--figure`` (``biases_figure.png``), then opens each in the native
+viewer with ``rerun FILE
 --screenshot-to PNG`` on a virtual X screen. No clicks: what the PNG shows is what a user sees on
 opening the file with its saved blueprint.
 
@@ -98,7 +99,8 @@ def make_recordings(work: Path, run: Path | None, robot: str, steps: int, algo: 
     rec["training"] = fresh / "recording.rrd"
     run = run or fresh
     rec["inspect"] = work / "inspect.rrd"
-    if structprior(["inspect", str(run), "--episodes", "2", "--out", str(rec["inspect"])]) != 0:
+    figure = ["--figure", str(work / "biases.png")]  # the paper figure of the same run (issue 31, item 5)
+    if structprior(["inspect", str(run), "--episodes", "2", "--out", str(rec["inspect"]), *figure]) != 0:
         raise StructPriorError("structprior inspect failed")
     return rec
 
@@ -117,6 +119,7 @@ def _main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp, VirtualScreen() as display:
         recs = make_recordings(Path(tmp), args.run, args.robot, args.train_steps, args.algo)
+        shutil.copy(Path(tmp) / "biases.png", out / "biases_figure.png")
         for kind, rrd in recs.items():
             png = out / f"recording_{kind}.png"
             screenshot(rrd, png, display)

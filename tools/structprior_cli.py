@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 from pathlib import Path
@@ -112,6 +113,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     inputs = [] if args.policy == "dls" else policy_inputs(Path(args.policy))
     if args.out is not None:
         check_outputs(inputs, Path(args.out), recording=True)
+    figure = None if args.figure is None else check_figure(Path(args.figure), inputs)
+    check_distinct_outputs(out=args.out, figure=figure)
     if args.policy == "dls":
         spec, task = robots.resolve(args.robot or "iiwa"), None
         env = TrackingEnv(spec)
@@ -124,16 +127,38 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         if args.robot and args.robot != cfg.robot:
             raise StructPriorError(f"{args.policy} is a policy for robot '{cfg.robot}', not '{args.robot}'")
         spec, actor, label, task = robots.RobotSpec.from_dict(cfg.robot_spec), policy.actor, cfg.actor, cfg.task
+    if figure is not None and not hasattr(actor, "biases"):
+        raise StructPriorError(f"--figure draws a GT policy's attention biases; {printable(args.policy)} is '{label}', "
+                               "which has none (inspect a run trained with --actor gt)")
     out = Path(args.out or f"inspect_{label}_{spec.name}.rrd")
     check_outputs(inputs, out, recording=True)
-    with staged_output(out, "--out") as tmp:
-        rows = inspect_recording(policy, actor, spec, tmp, args.episodes, task)
+    check_distinct_outputs(out=out, figure=figure)
+    with contextlib.ExitStack() as stack:  # both files appear only when both are written
+        tmp = stack.enter_context(staged_output(out, "--out"))
+        fig = None if figure is None else stack.enter_context(staged_output(figure, "--figure"))
+        rows = inspect_recording(policy, actor, spec, tmp, args.episodes, task, fig, figure_type(figure))
     for i, m in enumerate(rows):
         rmse, dev = m["rmse"] * 1000, m["max_deviation"] * 1000
         print(f"episode {i}: success {m['success']:.0f}  RMSE {rmse:.1f} mm  max dev {dev:.1f} mm")
     shown = printable(str(out))
     print(f"wrote {shown} ({out.stat().st_size / 1e6:.1f} MB)  (open with: rerun {shown})")
+    if figure is not None:
+        print(f"wrote {printable(str(figure))} (P, α_h P, tanh Δ_h and the mean attention per layer and head)")
     return 0
+
+
+FIGURE_TYPES = (".png", ".pdf", ".svg")
+
+
+def figure_type(path: Path | None) -> str | None:
+    return None if path is None else path.suffix.lower().lstrip(".")
+
+
+def check_figure(path: Path, inputs: list[Path]) -> Path:
+    if path.suffix.lower() not in FIGURE_TYPES:
+        raise StructPriorError(f"--figure {printable(str(path))}: name a {', '.join(FIGURE_TYPES)} file "
+                               "(matplotlib writes the type the suffix names)")
+    return check_output_path(path, inputs=inputs, flag="--figure")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -157,6 +182,8 @@ def parser() -> argparse.ArgumentParser:
     i.add_argument("--robot", help="robot for 'dls' (default iiwa); checked against a checkpoint's")
     i.add_argument("--episodes", type=int, default=1)
     i.add_argument("--out", metavar="FILE.rrd")
+    i.add_argument("--figure", metavar="BIASES.png", help="also write P, α_h P, tanh Δ_h and the mean attention per "
+                   "layer and head of a GT policy as one figure (.png, .pdf or .svg)")
     i.set_defaults(func=cmd_inspect)
     return p
 

@@ -48,9 +48,10 @@ def _blueprint(root) -> rrb.Blueprint:
 
 
 def inspect_recording(
-    policy, actor, spec: robots.RobotSpec, out: str | Path, episodes: int = 1, task=None
-) -> list[dict]:
-    """`structprior inspect`: episode e under ``episodes/episode_e``, played on ``control_step``."""
+    policy, actor, spec: robots.RobotSpec, out: str | Path, episodes: int = 1, task=None, figure: Path | None = None,
+    figure_type: str | None = None) -> list[dict]:
+    """`structprior inspect`: episode e under ``episodes/episode_e``, played on ``control_step``; with
+    ``figure``, the biases figure of :mod:`tools.viz_figure` from the same episodes."""
     from envs import TrackingEnv
     from envs.evaluation import HELD_OUT_SEED, run_episode
 
@@ -67,6 +68,10 @@ def inspect_recording(
             log_biases(rec, actor, static=True)  # a saved policy's biases are fixed: visible at any time
         rows = [log_rollout(rec, env, ep, tree, actor, f"episodes/episode_{e}", e * episode_length(env))
                 for e, ep in enumerate(runs)]
+        if figure is not None:
+            from tools.viz_figure import write_biases_figure
+
+            write_biases_figure(actor, env.chain.names, runs, figure, figure_type, spec.name)
     finally:
         env.close()
     rec.log("metrics", rr.TextDocument(_episode_table(rows), media_type="text/markdown"), static=True)
