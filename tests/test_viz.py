@@ -39,6 +39,17 @@ def _text(batches: list) -> str:
                    for v in rb.column("TextDocument:text").to_pylist())
 
 
+def _positions(batches: list, col: str = "Points2D:positions") -> np.ndarray:
+    """Every point (or strip vertex) an entity's rows hold, as an (n, d) array."""
+    out = []
+    for rb in batches:
+        if col in rb.schema.names:
+            for row in rb.column(col).to_pylist():
+                for p in row or []:
+                    out.extend(p if col.startswith("LineStrips") else [p])
+    return np.array(out, dtype=float)
+
+
 def _link_frames(spec: robots.RobotSpec) -> set[str]:
     tree = rru.UrdfTree.from_file_path(spec.urdf)
     return {j.child_link for j in tree.joints()} | {tree.root_link().name}
@@ -200,6 +211,19 @@ def test_inspect_saved_gt_policy_on_other_arms(robot, tmp_path, capsys):
     assert {rng for _, rng in maps} == {(0.0, top)}  # one range per layer: [0, its largest weight in the episode]
     assert len(labels(ents["/attention_panel/layer0/labels/j"])) == 4 * n
     assert "| 0 |" in _text(ents["/metrics"])  # the episodes table
+    for layer in range(2):  # every label and the colour bar's values inside the extent the panel opens at
+        for panel in ("bias_panel", "attention_panel"):
+            (x0, x1), (y0, y1) = views[f"{panel}/layer{layer}"]["bounds"].values()
+            pts = np.vstack([_positions(b) for e, b in ents.items() if e.startswith(f"/{panel}/layer{layer}/labels")])
+            assert ((pts[:, 0] > x0) & (pts[:, 0] < x1) & (pts[:, 1] > y0) & (pts[:, 1] < y1)).all(), panel
+    # the camera frames the task: the base, the path and the target all within 35° of where it looks
+    cam = views["/"]
+    eye, look = np.array(cam["eye"]), np.array(cam["look"])
+    path = np.vstack([_positions(ents["/episodes/episode_0/ee_path"], "LineStrips3D:strips"),
+                      _positions(ents["/episodes/episode_0/target"], "Points3D:positions"), [[0.0, 0.0, 0.0]]])
+    axis = (look - eye) / np.linalg.norm(look - eye)
+    rays = (path - eye) / np.linalg.norm(path - eye, axis=1, keepdims=True)
+    assert np.degrees(np.arccos(np.clip(rays @ axis, -1, 1))).max() < 35
 
 
 def test_matrix_views_put_row_i_down_column_j_across(tmp_path, capsys):

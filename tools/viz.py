@@ -53,6 +53,7 @@ ROW_I_COL_J = rrb.TensorSliceSelection(
     width=rr.encodings.TensorDimensionSelection(1), height=rr.encodings.TensorDimensionSelection(0)
 )
 OVERLAYS = ("target", "reference", "ee_path", "p_ref", "ee")
+SEE_THROUGH = [200, 205, 215, 80]  # RGBA of meshes drawn translucent
 COLORS = {"ee": [255, 80, 40], "target": [40, 200, 60], "reference": [120, 120, 255], "chain": [230, 120, 30]}
 
 
@@ -64,17 +65,24 @@ def open_recording(path: str | Path, name: str, blueprint: rrb.Blueprint | None 
     return rec
 
 
-def log_urdf(rec: rr.RecordingStream, urdf: Path, package_dirs: tuple[Path, ...] = ()) -> rru.UrdfTree:
+def log_urdf(rec: rr.RecordingStream, urdf: Path, package_dirs: tuple[Path, ...] = (),
+             see_through: bool = False) -> rru.UrdfTree:
     """Log the robot's visual model once (static) and return its tree for joint transforms.
 
     What is logged is the copy :func:`structprior.meshes.mesh_safe_urdf` makes: no ``<collision>``
     elements (collision meshes z-fight with the visual ones and double the recording's size), and
     only mesh files inside the URDF's folder or its package folders, as absolute paths; one warning
     line names any other (``../../etc/passwd``, ``/dev/zero``, a link out of the tree), never read.
+    With ``see_through``, the meshes are drawn translucent grey, so what lies inside them (the chain's
+    joint origins and links) shows.
     """
     with mesh_safe_urdf(urdf, package_dirs, visual_only=True) as copy:
         tree = rru.UrdfTree.from_file_path(copy)
         tree.log_urdf_to_recording(rec)
+    if see_through:
+        for link in {j.child_link for j in tree.joints()} | {tree.root_link().name}:
+            for path in tree.get_visual_geometry_paths(link):
+                rec.log(path, rr.Asset3D.from_fields(albedo_factor=SEE_THROUGH), static=True)
     return tree
 
 
@@ -122,19 +130,21 @@ def heatmap_png(m: np.ndarray, names, title: str, vmax: float) -> bytes:
     """A labelled heatmap (joint names on both axes, values in the cells) as PNG bytes, on ±vmax."""
     n = len(names)
     side = min(n, MAX_LABELLED)  # a long chain gets a bounded picture: every k-th joint labelled
-    fig, ax = plt.subplots(figsize=(1.5 + 0.62 * side, 1.2 + 0.55 * side), dpi=HEATMAP_DPI)
+    # small inches, ordinary font sizes: the viewer shrinks the picture into its tile, so text is large
+    # only relative to a small figure
+    fig, ax = plt.subplots(figsize=(1.2 + 0.38 * side, 1.0 + 0.34 * side), dpi=HEATMAP_DPI)
     im = ax.imshow(m, cmap="coolwarm", vmin=-vmax, vmax=vmax, interpolation="nearest")
     every = -(-n // MAX_LABELLED)
     ticks, labels = list(range(0, n, every)), short_names(names)[::every]
-    ax.set_xticks(ticks, labels, rotation=45, ha="right", fontsize=10)
-    ax.set_yticks(ticks, labels, fontsize=10)
-    ax.set_xlabel("j", fontsize=10)
-    ax.set_ylabel("i", fontsize=10)
+    ax.set_xticks(ticks, labels, rotation=45, ha="right", fontsize=8)
+    ax.set_yticks(ticks, labels, fontsize=8)
+    ax.set_xlabel("j", fontsize=8)
+    ax.set_ylabel("i", fontsize=8)
     if n <= 12:
         for i in range(n):
             for j in range(n):
-                ax.text(j, i, f"{m[i, j]:.1f}", ha="center", va="center", fontsize=9)
-    ax.set_title(title, fontsize=11)
+                ax.text(j, i, f"{m[i, j]:.1f}", ha="center", va="center", fontsize=7)
+    ax.set_title(title, fontsize=8)
     fig.colorbar(im, ax=ax, fraction=0.046)
     fig.tight_layout()
     buf = io.BytesIO()

@@ -39,7 +39,7 @@ def prior_blueprint(prior: StructuralPrior) -> rrb.Blueprint:
                     rrb.TextDocumentView(origin="prior/joints", name="joints"),
                     rrb.BarChartView(origin="prior/w", name="node weights w"),
                 ),
-                row_shares=[3, 1],
+                row_shares=[5, 2],  # the joint table shows every joint of a 7-joint arm
             ),
             column_shares=[2, 3],
         ),
@@ -65,17 +65,17 @@ def log_prior_recording(prior: StructuralPrior, path: str | Path) -> None:
     frame = prior.source.get("base") or "world"
     if urdf.is_file():
         spec, _ = resolve_robot(str(urdf))  # the registry's spec when the URDF is a registered robot's
-        tree = log_urdf(rec, urdf, spec.package_dirs if spec else robots.find_package_dirs(urdf))
+        # translucent: the chain runs through the links' insides
+        tree = log_urdf(rec, urdf, spec.package_dirs if spec else robots.find_package_dirs(urdf), see_through=True)
         # the chain was measured at q_ref: show the arm there
         log_pose(rec, tree, names, prior.source.get("q_ref", np.zeros(prior.n)))
     origins = prior.origins
     on_base = rr.CoordinateFrame(frame)
-    # wider than the links' meshes are thick, so the chain shows over them; labels draw on top
-    rec.log("chain/joint_origins", rr.Points3D(origins[:-1], labels=list(names), radii=0.03,
+    rec.log("chain/joint_origins", rr.Points3D(origins[:-1], labels=list(names), radii=0.02,
                                                colors=COLORS["chain"]), on_base, static=True)
-    rec.log("chain/ee", rr.Points3D(origins[-1:], labels=[prior.source.get("ee", "ee")], radii=0.03),
+    rec.log("chain/ee", rr.Points3D(origins[-1:], labels=[prior.source.get("ee", "ee")], radii=0.02),
             on_base, static=True)
-    rec.log("chain/links", rr.LineStrips3D([origins], radii=0.012, colors=COLORS["chain"]), on_base, static=True)
+    rec.log("chain/links", rr.LineStrips3D([origins], radii=0.008, colors=COLORS["chain"]), on_base, static=True)
     rec.flush()
     del rec
 

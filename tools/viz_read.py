@@ -22,7 +22,7 @@ def read_recording(path: str | Path) -> dict[str, list]:
 
 
 def read_blueprint(path: str | Path) -> dict:
-    """The default blueprint: ``{"views": [{kind, name, origin, contents[, slice]}], "containers": [kind],
+    """The default blueprint: ``{"views": [{kind, name, origin, contents[, slice, bounds, eye, look]}], "containers": [kind],
     "timeline": str | None}``; container kinds are Horizontal, Vertical, Grid or Tabs (a tab hides views).
 
     ``slice`` (tensor views): ``{"width": dim, "height": dim}``, the dimensions shown across and down.
@@ -60,6 +60,9 @@ _VIEW_FIELDS = {
     "ViewBlueprint:display_name": "name",
     "ViewBlueprint:space_origin": "origin",
     "ViewContents:query": "contents",
+    "VisualBounds2D:range": "bounds",  # 2-D views: [[x0, x1], [y0, y1]]
+    "EyeControls3D:position": "eye",  # 3-D views: the camera
+    "EyeControls3D:look_target": "look",
 }
 
 
