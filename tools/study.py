@@ -289,7 +289,8 @@ def parser() -> argparse.ArgumentParser:
                                        "targets first (structprior-tune SEARCH.toml --out DIR; benchmarks/tuning/*.toml, one "
                                        "budget), then report the tuned settings once, with fresh seeds, on the test "
                                        "targets: study DIR --config STUDY.toml --targets test --results results/NAME "
-                                       "(benchmarks/study_headline.py does both of the last).")  # fmt: skip
+                                       "(benchmarks/study_headline.py does both of the last), or at the search's own "
+                                       "training time: benchmarks/tuned_report.py TUNE.json … --out results/NAME.")  # fmt: skip
     p.add_argument("study_dir", type=Path, metavar="STUDY_DIR")
     p.add_argument("--config", type=Path, help="JSON or TOML file with any of the grid settings below")
     grid = StudyGrid()  # the study's own defaults, shown in the help of the flags that set them

@@ -1,0 +1,169 @@
+"""Tuned learners on the test targets (issue 26, item 3): each search's best settings (OUT/tune.json of
+``structprior-tune``), trained again from fresh seeds for the search's own budget of training time, then
+evaluated once on the test targets; IQM and 95 % stratified-bootstrap CIs (rliable) per learner.
+
+    .venv/bin/python benchmarks/tuned_report.py results/tuning/td3_twin.json results/tuning/shac_no_value.json \\
+        --seeds 100 101 102 103 104 --out results/tuned_iiwa_tracking --record
+    .venv/bin/python benchmarks/tuned_report.py --out results/tuned_iiwa_tracking --aggregate-only
+
+Every learner gets the same interval of training time (the search's ``minutes``; evaluations not
+counted), so the comparison is at equal training time, as the tuning was. The seeds must be fresh:
+none of them may be a search's own training seed. Per trial, ``OUT/NAME_seedS/`` keeps config.json,
+the validation curve (metrics.jsonl) and test_eval.json (the policy's and DLS's episodes on the test
+targets); checkpoints stay under ``runs/tuned/``. Each test-target use is logged in results/test_log.jsonl.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from structprior.errors import StructPriorError  # noqa: E402
+from structprior.files import atomic_write_text  # noqa: E402
+from tools.common import run_cli  # noqa: E402
+
+EPISODES = 10
+METRICS = {"rmse": -1, "max_deviation": -1, "tracked": 1, "success": 1}  # sign: +1 higher is better
+
+
+def load_search(path: Path) -> tuple:
+    from tools.tune import Search
+
+    try:
+        doc = json.loads(path.read_text())
+        search = Search(**doc["search"])
+        params = doc["best"]["params"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise StructPriorError(f"{path}: not a tune.json with a best trial ({exc}); run structprior-tune first") from None
+    return search, params
+
+
+def train_and_test(search, params: dict, seed: int, out: Path, runs: Path) -> dict:
+    """One fresh-seed run of ``params`` for the search's budget, then its episodes on the test targets."""
+    import torch
+
+    from envs import TrackingEnv
+    from envs.dls import DLSController
+    from envs.evaluation import TARGET_SETS
+    from tools.common import log_test_use, set_threads
+    from tools.evaluate import load_policy
+    from tools.study_eval import episodes_of
+    from tools.trainer import build_trainer
+
+    set_threads(1)
+    name = f"{search.name}_seed{seed}"
+    run_dir, keep = runs / name, out / name
+    shutil.rmtree(run_dir, ignore_errors=True)
+    run_dir.mkdir(parents=True)
+    cfg = dataclasses.replace(search, seed=seed).config(params)
+    atomic_write_text(run_dir / "config.json", json.dumps(cfg.to_dict(), indent=1))
+    trainer = build_trainer(cfg, run_dir, [])
+    trainer.time_limit_s = 60 * search.minutes
+    try:
+        trainer.train()
+    finally:
+        trainer.close()
+    policy, cfg, ck = load_policy(str(run_dir))
+    log_test_use(["tuned_report", search.name, str(seed)], targets="test", robot=search.robot, learner=search.name)
+    env = TrackingEnv(__import__("robots").RobotSpec.from_dict(cfg.robot_spec), cfg.task)
+    try:
+        with torch.no_grad():
+            seed0 = TARGET_SETS["test"]
+            result = {"learner": search.name, "seed": seed, "step": ck["step"], "targets": "test", "params": params,
+                      "final": episodes_of(env, policy, EPISODES, 0.0, "start", 0, seed0),
+                      "dls_final": episodes_of(env, DLSController.for_env(env), EPISODES, 0.0, "start", 0, seed0)}
+    finally:
+        env.close()
+    keep.mkdir(parents=True, exist_ok=True)
+    for f in ("config.json", "metrics.jsonl"):
+        shutil.copy(run_dir / f, keep / f)
+    atomic_write_text(keep / "test_eval.json", json.dumps(result, indent=1))
+    return result
+
+
+def aggregate(out: Path, reps: int = 2000) -> str:
+    """The table of every learner's final test metrics (IQM [95 % CI] over seeds), from OUT's raw files."""
+    from tools.aggregate import estimate, improvement
+
+    rows: dict[str, list[dict]] = {}
+    for f in sorted(out.glob("*/test_eval.json")):
+        r = json.loads(f.read_text())
+        rows.setdefault(r["learner"], []).append(r)
+    if not rows:
+        raise StructPriorError(f"{out}: no */test_eval.json; train the learners first")
+    per = {k: {m: [x["final"]["summary"][m]["mean"] for x in v] for m in METRICS} for k, v in rows.items()}
+    dls = {m: [x["dls_final"]["summary"][m]["mean"] for v in rows.values() for x in v] for m in METRICS}
+    lines = ["| learner | seeds | steps reached | tracked | success | RMSE mm | max dev mm |", "|---|---|---|---|---|---|---|"]
+    stats = {}
+    for name, v in [*per.items(), ("DLS", dls)]:
+        est = {m: estimate(v[m], f"tuned/{name}/{m}", reps) for m in METRICS}
+        stats[name] = est
+        steps = "–" if name == "DLS" else f"{int(np.median([x['step'] for x in rows[name]]))} (median)"
+        cell = {m: _cell(est[m], 1000 if m in ("rmse", "max_deviation") else 1) for m in METRICS}
+        n = len(v["rmse"])
+        lines.append(f"| {name} | {n} | {steps} | {cell['tracked']} | {cell['success']} | {cell['rmse']} "
+                     f"| {cell['max_deviation']} |")
+    names = list(per)
+    if len(names) == 2:
+        a, b = names
+        p = improvement(np.array(per[a]["rmse"]), np.array(per[b]["rmse"]), -1, f"tuned/{a}>{b}", reps)
+        lines.append(f"\nP({a} RMSE < {b} RMSE) = {p['p']:.2f} [{p['ci'][0]:.2f}, {p['ci'][1]:.2f}]")
+        stats["improvement"] = {f"{a}<{b} rmse": p}
+    atomic_write_text(out / "aggregate.json", json.dumps(stats, indent=1))
+    table = "\n".join(lines)
+    atomic_write_text(out / "tables.md", table + "\n")
+    return table
+
+
+def _cell(e: dict, scale: float) -> str:
+    if e["iqm"] is None:
+        return "–"
+    lo, hi = e["iqm_ci"]
+    return f"{e['iqm'] * scale:.2f} [{lo * scale:.2f}, {hi * scale:.2f}]" if scale == 1 else \
+        f"{e['iqm'] * scale:.1f} [{lo * scale:.1f}, {hi * scale:.1f}]"
+
+
+def _main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="tuned_report", description=__doc__.split("\n")[0])
+    p.add_argument("tunes", nargs="*", type=Path, metavar="TUNE.json")
+    p.add_argument("--seeds", type=int, nargs="+", default=[100, 101, 102, 103, 104])
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--runs", type=Path, default=ROOT / "runs" / "tuned", help="checkpoints (not committed)")
+    p.add_argument("--aggregate-only", action="store_true")
+    p.add_argument("--record", action="store_true", help="write the table into RESULTS.md")
+    args = p.parse_args(argv)
+    if not args.aggregate_only:
+        if not args.tunes:
+            raise StructPriorError("name at least one TUNE.json (or --aggregate-only)")
+        for path in args.tunes:
+            search, params = load_search(path)
+            if search.seed in args.seeds:
+                raise StructPriorError(f"seed {search.seed} trained {path}'s search: report on fresh seeds")
+            for seed in args.seeds:
+                r = train_and_test(search, params, seed, args.out, args.runs)
+                s = r["final"]["summary"]
+                print(f"{search.name} seed {seed}: step {r['step']}  tracked {s['tracked']['mean']:.2f}  "
+                      f"RMSE {s['rmse']['mean'] * 1000:.1f} mm", flush=True)
+    table = aggregate(args.out)
+    print(table)
+    if args.record:
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+        from results import record
+
+        record("tuned_iiwa_tracking", table)
+    return 0
+
+
+main = run_cli(_main, "tuned_report")
+
+if __name__ == "__main__":
+    sys.exit(main())
