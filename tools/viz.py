@@ -53,7 +53,7 @@ ROW_I_COL_J = rrb.TensorSliceSelection(
     width=rr.encodings.TensorDimensionSelection(1), height=rr.encodings.TensorDimensionSelection(0)
 )
 OVERLAYS = ("target", "reference", "ee_path", "p_ref", "ee")
-SEE_THROUGH = [200, 205, 215, 80]  # RGBA of meshes drawn translucent
+SEE_THROUGH = {"chain": [200, 205, 215, 80], "rollout": [205, 210, 220, 150]}  # RGBA of translucent meshes
 COLORS = {"ee": [255, 80, 40], "target": [40, 200, 60], "reference": [120, 120, 255], "chain": [230, 120, 30]}
 
 
@@ -66,15 +66,16 @@ def open_recording(path: str | Path, name: str, blueprint: rrb.Blueprint | None 
 
 
 def log_urdf(rec: rr.RecordingStream, urdf: Path, package_dirs: tuple[Path, ...] = (),
-             see_through: bool = False) -> rru.UrdfTree:
+             see_through: str | None = None) -> rru.UrdfTree:
     """Log the robot's visual model once (static) and return its tree for joint transforms.
 
     What is logged is the copy :func:`structprior.meshes.mesh_safe_urdf` makes: no ``<collision>``
     elements (collision meshes z-fight with the visual ones and double the recording's size), and
     only mesh files inside the URDF's folder or its package folders, as absolute paths; one warning
     line names any other (``../../etc/passwd``, ``/dev/zero``, a link out of the tree), never read.
-    With ``see_through``, the meshes are drawn translucent grey, so what lies inside them (the chain's
-    joint origins and links) shows.
+    With ``see_through`` (a key of :data:`SEE_THROUGH`), the meshes are drawn translucent grey, so what
+    lies inside them shows: the chain's joint origins and links ("chain"), or an end-effector marker
+    and path inside a hand's mesh, as on the Panda ("rollout").
     """
     with mesh_safe_urdf(urdf, package_dirs, visual_only=True) as copy:
         tree = rru.UrdfTree.from_file_path(copy)
@@ -82,7 +83,7 @@ def log_urdf(rec: rr.RecordingStream, urdf: Path, package_dirs: tuple[Path, ...]
     if see_through:
         for link in {j.child_link for j in tree.joints()} | {tree.root_link().name}:
             for path in tree.get_visual_geometry_paths(link):
-                rec.log(path, rr.Asset3D.from_fields(albedo_factor=SEE_THROUGH), static=True)
+                rec.log(path, rr.Asset3D.from_fields(albedo_factor=SEE_THROUGH[see_through]), static=True)
     return tree
 
 
@@ -112,7 +113,7 @@ def robot_view(name: str, reach: float, contents=("+ /**",), focus: np.ndarray |
 
 def framing_camera(points: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
     """(eye, look target) for a camera that sees the base, the arm's height and every point."""
-    box = np.vstack([points, [0.0, 0.0, 0.0], [0.0, 0.0, 0.6 * reach]])  # base and the arm's upright height
+    box = np.vstack([points, [0.0, 0.0, 0.0], [0.0, 0.0, 0.8 * reach]])  # base and the arm's upright height
     lo, hi = box.min(0), box.max(0)
     look = (lo + hi) / 2
     side = np.append(points.mean(0)[:2], 0.0)
@@ -120,7 +121,7 @@ def framing_camera(points: np.ndarray, reach: float) -> tuple[np.ndarray, np.nda
     turn = np.deg2rad(-40.0)  # off the base → path line, so arm and path do not line up one behind the other
     c, s_ = np.cos(turn), np.sin(turn)
     side = np.array([c * side[0] - s_ * side[1], s_ * side[0] + c * side[1], 0.0])
-    dist = 1.15 * max(float(np.linalg.norm(hi - lo)), 0.3)
+    dist = 1.3 * max(float(np.linalg.norm(hi - lo)), 0.3)
     eye = look + dist * (0.85 * side + np.array([0.0, 0.0, 0.5]))
     return eye, look
 

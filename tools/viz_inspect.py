@@ -62,7 +62,7 @@ def inspect_recording(
         layers, heads = gt_shape(actor)
         bp = inspect_blueprint(env.chain.names, float(np.sum(env.chain.link_lengths)), layers, heads, focus, episodes)
         rec = open_recording(out, f"inspect_{spec.name}", bp)
-        tree = log_urdf(rec, spec.urdf, spec.package_dirs)
+        tree = log_urdf(rec, spec.urdf, spec.package_dirs, see_through="rollout")
         if layers:
             log_gt_layout(rec, env.chain.names, layers, heads)
             log_biases(rec, actor, static=True)  # a saved policy's biases are fixed: visible at any time

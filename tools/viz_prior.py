@@ -66,7 +66,7 @@ def log_prior_recording(prior: StructuralPrior, path: str | Path) -> None:
     if urdf.is_file():
         spec, _ = resolve_robot(str(urdf))  # the registry's spec when the URDF is a registered robot's
         # translucent: the chain runs through the links' insides
-        tree = log_urdf(rec, urdf, spec.package_dirs if spec else robots.find_package_dirs(urdf), see_through=True)
+        tree = log_urdf(rec, urdf, spec.package_dirs if spec else robots.find_package_dirs(urdf), see_through="chain")
         # the chain was measured at q_ref: show the arm there
         log_pose(rec, tree, names, prior.source.get("q_ref", np.zeros(prior.n)))
     origins = prior.origins

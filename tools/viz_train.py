@@ -95,7 +95,7 @@ class TrainingRecorder:
         bp = training_blueprint(env.chain.names, float(np.sum(env.chain.link_lengths)), layers, heads, focus, last)
         self.rec = open_recording(self.run_dir / name, f"train_{self.cfg.actor}_{self.cfg.robot}", bp)
         spec = trainer.spec
-        self.tree = log_urdf(self.rec, spec.urdf, spec.package_dirs)
+        self.tree = log_urdf(self.rec, spec.urdf, spec.package_dirs, see_through="rollout")
         self._log_styles(layers, heads)
         if layers:
             log_gt_layout(self.rec, env.chain.names, layers, heads)
