@@ -70,3 +70,53 @@ def test_the_committed_searches_parse_and_share_one_budget(name):
     root = Path(__file__).resolve().parents[1] / "benchmarks" / "tuning"
     s = Search.from_file(root / f"{name}.toml")
     assert (s.trials, s.minutes, s.robot, s.actor, s.task) == (16, 2.0, "iiwa", "gt", "tracking")
+
+
+def _planted(out, learner: str, rmses: list[float]) -> None:
+    for seed, r in enumerate(rmses):
+        d = out / f"{learner}_seed{seed}"
+        d.mkdir(parents=True)
+        summary = {"rmse": {"mean": r}, "max_deviation": {"mean": 2 * r}, "tracked": {"mean": float(r < 0.01)},
+                   "success": {"mean": 1.0}}
+        dls = {"rmse": {"mean": 0.001}, "max_deviation": {"mean": 0.002}, "tracked": {"mean": 1.0}, "success": {"mean": 1.0}}
+        doc = {"learner": learner, "seed": seed, "step": 1000 + seed, "final": {"summary": summary},
+               "dls_final": {"summary": dls}}
+        (d / "test_eval.json").write_text(json.dumps(doc))
+
+
+def test_tuned_report_tables_come_from_the_raw_files(tmp_path):
+    """benchmarks/tuned_report.py: the IQM of each learner's planted per-seed test RMSE, and P(improvement)."""
+    import sys
+    from pathlib import Path
+
+    import numpy as np
+    import scipy.stats
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from tuned_report import aggregate
+
+    a, b = [0.004, 0.006, 0.008, 0.010, 0.030], [0.020, 0.025, 0.030, 0.035, 0.040]
+    _planted(tmp_path, "fast", a)
+    _planted(tmp_path, "slow", b)
+    table = aggregate(tmp_path, reps=200)
+    stats = json.loads((tmp_path / "aggregate.json").read_text())
+    assert stats["fast"]["rmse"]["iqm"] == pytest.approx(scipy.stats.trim_mean(a, 0.25), rel=1e-5)
+    assert stats["slow"]["tracked"]["iqm"] == 0.0 and stats["DLS"]["rmse"]["n"] == 10
+    assert stats["improvement"]["fast<slow rmse"]["p"] == pytest.approx(np.mean([[x < y for y in b] for x in a]) +
+                                                                         0.5 * np.mean([[x == y for y in b] for x in a]))
+    assert f"| fast | 5 | 1002 (median) |" in table and (tmp_path / "tables.md").read_text().strip() == table.strip()
+
+
+def test_tuned_report_refuses_an_empty_folder_and_a_used_seed(tmp_path, capsys):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from tuned_report import main as report_main
+
+    assert "no */test_eval.json" in one_line_error(capsys, report_main, ["--out", str(tmp_path), "--aggregate-only"])
+    tune_json = tmp_path / "t.json"
+    tune_json.write_text(json.dumps({"search": {"name": "x", "seed": 3, "space": {"td3.tau": {"uniform": [0.001, 0.01]}}},
+                                     "best": {"params": {"td3.tau": 0.005}}}))
+    assert "report on fresh seeds" in one_line_error(capsys, report_main, [str(tune_json), "--seeds", "3", "--out",
+                                                                           str(tmp_path / "o")])
