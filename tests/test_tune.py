@@ -104,7 +104,7 @@ def test_tuned_report_tables_come_from_the_raw_files(tmp_path):
     assert stats["slow"]["tracked"]["iqm"] == 0.0 and stats["DLS"]["rmse"]["n"] == 10
     assert stats["improvement"]["fast<slow rmse"]["p"] == pytest.approx(np.mean([[x < y for y in b] for x in a]) +
                                                                          0.5 * np.mean([[x == y for y in b] for x in a]))
-    assert f"| fast | 5 | 1002 (median) |" in table and (tmp_path / "tables.md").read_text().strip() == table.strip()
+    assert "| fast | 5 | 1002 (median) |" in table and (tmp_path / "tables.md").read_text().strip() == table.strip()
 
 
 def test_tuned_report_refuses_an_empty_folder_and_a_used_seed(tmp_path, capsys):
