@@ -51,6 +51,7 @@ def train_and_test(search, params: dict, seed: int, out: Path, runs: Path) -> di
     """One fresh-seed run of ``params`` for the search's budget, then its episodes on the test targets."""
     import torch
 
+    import robots
     from envs import TrackingEnv
     from envs.dls import DLSController
     from envs.evaluation import TARGET_SETS
@@ -64,21 +65,32 @@ def train_and_test(search, params: dict, seed: int, out: Path, runs: Path) -> di
     run_dir, keep = runs / name, out / name
     shutil.rmtree(run_dir, ignore_errors=True)
     run_dir.mkdir(parents=True)
-    cfg = dataclasses.replace(search, seed=seed).config(params)
-    atomic_write_text(run_dir / "config.json", json.dumps(cfg.to_dict(), indent=1))
-    trainer = build_trainer(cfg, run_dir, [])
-    trainer.time_limit_s = 60 * search.minutes
-    try:
-        trainer.train()
-    finally:
-        trainer.close()
-    policy, cfg, ck = load_policy(str(run_dir))
+    if search.sb3:
+        from envs import TASKS
+        from tools.sb3_learner import SB3Policy, train_sb3
+
+        atomic_write_text(run_dir / "config.json", json.dumps({"search": dataclasses.asdict(search), "params": params,
+                                                              "seed": seed}, indent=1))
+        model = train_sb3(search.algo, search.set | params, search.robot, search.task, seed, search.minutes,
+                          search.eval_every, search.eval_episodes, run_dir)
+        policy, step, spec, task = SB3Policy(model), int(model.num_timesteps), robots.resolve(search.robot), TASKS[search.task]
+    else:
+        cfg = dataclasses.replace(search, seed=seed).config(params)
+        atomic_write_text(run_dir / "config.json", json.dumps(cfg.to_dict(), indent=1))
+        trainer = build_trainer(cfg, run_dir, [])
+        trainer.time_limit_s = 60 * search.minutes
+        try:
+            trainer.train()
+        finally:
+            trainer.close()
+        policy, cfg, ck = load_policy(str(run_dir))
+        step, spec, task = ck["step"], robots.RobotSpec.from_dict(cfg.robot_spec), cfg.task
     log_test_use(["tuned_report", search.name, str(seed)], targets="test", robot=search.robot, learner=search.name)
-    env = TrackingEnv(__import__("robots").RobotSpec.from_dict(cfg.robot_spec), cfg.task)
+    env = TrackingEnv(spec, task)
     try:
         with torch.no_grad():
             seed0 = TARGET_SETS["test"]
-            result = {"learner": search.name, "seed": seed, "step": ck["step"], "targets": "test", "params": params,
+            result = {"learner": search.name, "seed": seed, "step": step, "targets": "test", "params": params,
                       "final": episodes_of(env, policy, EPISODES, 0.0, "start", 0, seed0),
                       "dls_final": episodes_of(env, DLSController.for_env(env), EPISODES, 0.0, "start", 0, seed0)}
     finally:
@@ -90,8 +102,30 @@ def train_and_test(search, params: dict, seed: int, out: Path, runs: Path) -> di
     return result
 
 
+def search_table(out: Path) -> str:
+    """Each search of OUT/searches/: its budget, how many trials ASHA stopped early, the best settings and
+    the best trial's last validation evaluation."""
+    lines = ["| learner | trials × min | stopped early | best settings | best: val. RMSE mm | val. tracked | steps |",
+             "|---|---|---|---|---|---|---|"]
+    for f in sorted((out / "searches").glob("*.json")):
+        doc = json.loads(f.read_text())
+        s, best = doc["search"], doc["best"]
+        budget = 60 * s["minutes"] * 0.99  # a trial that trained its whole budget reached it (to the second)
+        early = sum(1 for t in doc["trials"] if (t.get("reports") or [{}])[-1].get("train_s", 0) < budget)
+        params = ", ".join(f"{k.split('.', 1)[1]} {_short(v)}" for k, v in best["params"].items())
+        fin = best["final"]
+        lines.append(f"| {s['name']} | {s['trials']} × {s['minutes']:g} | {early} | {params} | {fin['rmse'] * 1000:.1f} "
+                     f"| {fin.get('tracked', float('nan')):.2f} | {fin['step']} |")
+    return "\n".join(lines)
+
+
+def _short(v) -> str:
+    return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+
 def aggregate(out: Path, reps: int = 2000) -> str:
-    """The table of every learner's final test metrics (IQM [95 % CI] over seeds), from OUT's raw files."""
+    """The searches' table and every learner's final test metrics (IQM [95 % CI] over seeds), from OUT's raw
+    files."""
     from tools.aggregate import estimate, improvement
 
     rows: dict[str, list[dict]] = {}
@@ -120,6 +154,8 @@ def aggregate(out: Path, reps: int = 2000) -> str:
         stats["improvement"] = {f"{a}<{b} rmse": p}
     atomic_write_text(out / "aggregate.json", json.dumps(stats, indent=1))
     table = "\n".join(lines)
+    if (out / "searches").is_dir():
+        table = "Searches (validation targets):\n\n" + search_table(out) + "\n\nTest targets, fresh seeds:\n\n" + table
     atomic_write_text(out / "tables.md", table + "\n")
     return table
 
@@ -148,6 +184,8 @@ def _main(argv: list[str] | None = None) -> int:
             search, params = load_search(path)
             if search.seed in args.seeds:
                 raise StructPriorError(f"seed {search.seed} trained {path}'s search: report on fresh seeds")
+            (args.out / "searches").mkdir(parents=True, exist_ok=True)
+            shutil.copy(path, args.out / "searches" / f"{search.name}.json")  # the search's raw results, beside
             for seed in args.seeds:
                 r = train_and_test(search, params, seed, args.out, args.runs)
                 s = r["final"]["summary"]

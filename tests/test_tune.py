@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from conftest import one_line_error
@@ -32,6 +33,8 @@ def write(tmp_path, text: str):
     ('name = "x"\nmetric = "luck"\n[space]\n"td3.tau" = { uniform = [0.001, 0.01] }', "unknown metric"),
     ('name = "x"\ncolour = "red"\n[space]\n"td3.tau" = { uniform = [0.001, 0.01] }', "unknown setting 'colour'"),
     ('name = "x"\n[space\n', "is not TOML"),
+    ('name = "x"\n[space]\n"td3.tau" = { uniform = [0.001, 2.0] }', "td3.tau must be"),  # the high end, before Ray
+    ('name = "x"\n[space]\n"td3.batch_size" = { choice = [128, 0] }', "td3.batch_size must be"),
     ('name = "x"\nrobot = "baxter_left"\n[space]\n"td3.tau" = { uniform = [0.001, 0.01] }', "test arm"),
 ])  # fmt: skip
 def test_a_bad_search_file_is_one_line(tmp_path, capsys, text, says):
@@ -63,13 +66,53 @@ def test_a_real_search_reaches_its_trials_and_picks_the_best(tmp_path, capsys):
     assert "best of 3 trials" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("name", ["td3_twin", "shac_no_value", "td3_pybullet"])
+@pytest.mark.parametrize("name", ["td3_twin", "shac_no_value", "td3_pybullet", "sb3_td3", "sb3_sac"])
 def test_the_committed_searches_parse_and_share_one_budget(name):
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1] / "benchmarks" / "tuning"
+    assert {p.stem for p in root.glob("*.toml")} == {"td3_twin", "shac_no_value", "td3_pybullet", "sb3_td3", "sb3_sac"}
     s = Search.from_file(root / f"{name}.toml")
-    assert (s.trials, s.minutes, s.robot, s.actor, s.task) == (16, 2.0, "iiwa", "gt", "tracking")
+    assert (s.trials, s.minutes, s.robot, s.task, s.metric) == (16, 2.0, "iiwa", "tracking", "rmse")
+    assert s.sb3 == name.startswith("sb3") and (s.sb3 or s.actor == "gt")
+
+
+@pytest.mark.parametrize("text, says", [
+    ('algo = "sb3_td3"\n[space]\n"sb3.lr" = { uniform = [0.001, 0.01] }', "sb3.lr: not a setting of the SB3"),
+    ('algo = "sb3_sac"\n[space]\n"sb3.action_noise" = { uniform = [0.1, 0.2] }', "a TD3 setting"),
+    ('algo = "sb3_td3"\n[space]\n"sb3.gamma" = { uniform = [0.5, 2.0] }', "sb3.gamma must be a number in [0, 1]"),
+    ('algo = "sb3_td3"\n[space]\n"sb3.batch_size" = { choice = [1.5] }', "sb3.batch_size must be an integer"),
+    ('algo = "sb3_td3"\nsim = "kinematic"\n[space]\n"sb3.tau" = { uniform = [0.001, 0.01] }', "trains in PyBullet"),
+    ('algo = "sb3_td3"\ntask = "juggling"\n[space]\n"sb3.tau" = { uniform = [0.001, 0.01] }', "unknown task"),
+])  # fmt: skip
+def test_a_bad_sb3_search_is_one_line(tmp_path, capsys, text, says):
+    path = write(tmp_path, 'name = "x"\n' + text)
+    assert says in one_line_error(capsys, tune_main, [str(path), "--out", str(tmp_path / "o")])
+
+
+def test_sb3_learns_on_our_task_against_our_clock(tmp_path):
+    """An SB3 TD3 run of a few seconds: validation rows with train_s, stops at its budget, saves its model."""
+    from tools.sb3_learner import SB3Policy, train_sb3
+
+    model = train_sb3("sb3_td3", {"sb3.learning_starts": 50, "sb3.batch_size": 32, "sb3.learning_rate": 1e-3},
+                      "iiwa", "tracking", 0, 0.05, 100, 1, tmp_path)
+    rows = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert rows and all(r["rmse"] > 0 and 0 <= r["tracked"] <= 1 for r in rows)
+    assert rows[-1]["train_s"] >= 3.0 and rows[-1]["step"] == model.num_timesteps > 100  # the budget, 3 s
+    assert (tmp_path / "model.zip").is_file()
+    assert SB3Policy(model).act(np.zeros(model.observation_space.shape, np.float32)).shape == model.action_space.shape
+
+
+def test_a_real_sb3_search(tmp_path):
+    text = ('name = "sb3"\nalgo = "sb3_sac"\ntrials = 2\nminutes = 0.03\neval_every = 100\neval_episodes = 1\n'
+            '[set]\n"sb3.learning_starts" = 50\n"sb3.batch_size" = 32\n'
+            '[space]\n"sb3.learning_rate" = { log_uniform = [1e-4, 1e-2] }\n')
+    out = tmp_path / "out"
+    assert tune_main([str(write(tmp_path, text)), "--out", str(out), "--workers", "2"]) == 0
+    doc = json.loads((out / "tune.json").read_text())
+    assert len(doc["trials"]) == 2 and all(t["error"] is None and t["reports"] for t in doc["trials"])
+    assert all(1e-4 <= t["params"]["sb3.learning_rate"] <= 1e-2 for t in doc["trials"])
+    assert len(list((out / "trials").glob("*/model.zip"))) == 2
 
 
 def _planted(out, learner: str, rmses: list[float]) -> None:

@@ -2,7 +2,8 @@
 Optuna's TPE sampler proposes settings, ASHA stops the weak trials early — on one budget of
 training time, so that every learner of a comparison is tuned alike (issue 26, item 3).
 
-A search file names the learner (robot, actor, preset, algorithm, task, simulator, envs), the
+A search file names the learner (robot, actor, preset, algorithm — ``td3``, ``shac``, or Stable-Baselines3's
+``sb3_td3`` / ``sb3_sac`` (tools.sb3_learner) — task, simulator, envs), the
 budget (``trials`` × ``minutes`` of training time each, evaluations not counted), the evaluation
 schedule, the metric and the search space::
 
@@ -102,8 +103,34 @@ class Search:
             raise StructPriorError("the search space is empty: give [space] with at least one setting")
         for key, spec in self.space.items():
             _dimension(key, spec)  # raises on a malformed entry
-        self.config({k: _first(v) for k, v in self.space.items()})  # every key a setting, checked before Ray
+        if self.sb3:  # an independent learner (tools.sb3_learner): PyBullet, one env, its own settings
+            from tools.sb3_learner import check_settings
+
+            if self.sim not in (None, "pybullet") or self.num_envs not in (None, 1):
+                raise StructPriorError(f"{self.algo} trains in PyBullet with one env; drop sim and num_envs")
+            import robots
+            from envs import TASKS
+
+            if self.task not in TASKS:
+                raise StructPriorError(f"unknown task '{printable(str(self.task), 80)}'; known: {', '.join(TASKS)}")
+            robots.resolve(self.robot)  # one line naming an unknown robot
+        first = {k: _first(v) for k, v in self.space.items()}
+        # every value a trial may draw is checked before Ray starts: a range's two ends, a choice's every
+        # option (a bad one would otherwise fail trial after trial, each in its own worker)
+        for key, spec in self.space.items():
+            for value in _extremes(spec):
+                params = first | {key: value}
+                if self.sb3:
+                    check_settings(self.algo, self.set | params)
+                else:
+                    self.config(params)
         return self
+
+    @property
+    def sb3(self) -> bool:
+        from tools.sb3_learner import ALGOS
+
+        return self.algo in ALGOS
 
     def config(self, params: dict):
         """The whole run config of one trial with ``params`` (a dict of config keys)."""
@@ -138,6 +165,11 @@ def _dimension(key: str, spec):
     return tune.randint(int(v[0]), int(v[1]) + 1) if kind == "int" else tune.uniform(*v)
 
 
+def _extremes(spec: dict) -> list:
+    kind, v = next(iter(spec.items()))
+    return list(v) if kind == "choice" else [int(x) for x in v] if kind == "int" else list(v)
+
+
 def _first(spec: dict):
     kind, v = next(iter(spec.items()))
     return v[0] if kind != "int" else int(v[0])
@@ -164,6 +196,15 @@ def _trial(params: dict, search: dict, out: str) -> None:
     s = Search(**search)
     run_dir = Path(out) / "trials" / tune.get_context().get_trial_id()
     run_dir.mkdir(parents=True, exist_ok=True)
+    if s.sb3:
+        from tools.sb3_learner import train_sb3
+
+        keys = ("rmse", "max_deviation", "tracked", "success", "return")
+        atomic_write_text(run_dir / "config.json", json.dumps({"search": search, "params": params}, indent=1))
+        train_sb3(s.algo, s.set | params, s.robot, s.task, s.seed, s.minutes, s.eval_every, s.eval_episodes, run_dir,
+                  lambda row: tune.report({"step": row["step"], "train_s": row["train_s"],
+                                           **{k: row[k] for k in keys if k in row}}))  # fmt: skip
+        return
     cfg = s.config(params)
     atomic_write_text(run_dir / "config.json", json.dumps(cfg.to_dict(), indent=1))
     trainer = build_trainer(cfg, run_dir, [_Report()])
