@@ -61,3 +61,29 @@ def test_the_aggregate_is_that_of_the_raw_files(name):
                 if len(v):
                     assert finals[m]["iqm"] == pytest.approx(scipy.stats.trim_mean(v, 0.25), rel=1e-5, abs=1e-9)
                     assert finals[m]["mean"] == pytest.approx(v.mean(), rel=1e-5, abs=1e-9)
+
+
+TUNED = sorted(p.parent.name for p in (ROOT / "results").glob("*/searches") if any(p.glob("*.json")))
+
+
+def test_the_tuned_report_is_committed():
+    assert TUNED, "no results/NAME/searches/: run benchmarks/tuned_report.py"
+
+
+@pytest.mark.parametrize("name", TUNED)
+def test_the_tuned_block_is_its_files(name):
+    """benchmarks/tuned_report.py's block: the committed tables.md, and each learner's IQM that of its raw per-seed
+    test files (the CIs are rebuilt by ``tuned_report.py --out results/NAME --aggregate-only``)."""
+    out = ROOT / "results" / name
+    assert block(name) == (out / "tables.md").read_text().rstrip("\n")
+    agg = json.loads((out / "aggregate.json").read_text())
+    evals = [json.loads(p.read_text()) for p in sorted(out.glob("*/test_eval.json"))]
+    learners = {e["learner"] for e in evals}
+    assert learners and learners <= set(agg)
+    searches = {json.loads(p.read_text())["search"]["name"] for p in (out / "searches").glob("*.json")}
+    assert learners == searches  # every reported learner was tuned, every tuned learner reported
+    for learner in learners:
+        mine = [e for e in evals if e["learner"] == learner]
+        assert all(e["targets"] == "test" for e in mine) and len({e["seed"] for e in mine}) == len(mine) >= 5
+        rmse = [e["final"]["summary"]["rmse"]["mean"] for e in mine]
+        assert agg[learner]["rmse"]["iqm"] == pytest.approx(scipy.stats.trim_mean(rmse, 0.25), rel=1e-5)
