@@ -210,6 +210,10 @@ def test_inspect_saved_gt_policy_on_other_arms(robot, tmp_path, capsys):
     top = max(float(m.max()) for h in range(4) for m, _ in depth_images(ents[f"/attention_panel/layer1/r0c{h}"]))
     assert {rng for _, rng in maps} == {(0.0, top)}  # one range per layer: [0, its largest weight in the episode]
     assert len(labels(ents["/attention_panel/layer0/labels/j"])) == 4 * n
+    # Panda's and UR5's joint names are long: numbers on the axes, "k name" beside the grid
+    legend = labels(ents["/bias_panel/layer0/labels/legend"])
+    assert labels(ents["/bias_panel/layer0/labels/i0"]) == [str(k) for k in range(1, n + 1)]
+    assert [x.split(" ", 1)[0] for x in legend] == [str(k) for k in range(1, n + 1)] and all(len(x) > 3 for x in legend)
     assert "| 0 |" in _text(ents["/metrics"])  # the episodes table
     for layer in range(2):  # every label and the colour bar's values inside the extent the panel opens at
         for panel in ("bias_panel", "attention_panel"):

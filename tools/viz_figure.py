@@ -58,7 +58,8 @@ def biases_figure(actor, names, attention: list[np.ndarray], robot: str = "") ->
     parts = bias_parts(actor)
     layers, heads, n = len(parts), parts[0][0].shape[0], parts[0][0].shape[1]
     P = actor.biases[0].P.detach().cpu().numpy()
-    labels = axis_labels(names)
+    rows, cols, legend = axis_labels(names)
+    labels = (legend or rows, cols)  # a figure has room for "k name" down the rows
     signed = max(float(np.abs(P).max()), max(float(np.abs(prior).max()) for _, prior, _ in parts)) or 1.0
     side = n * CELL_IN + 0.5
     fig, axes = plt.subplots(3 * layers, heads + 1, figsize=((heads + 1) * side + 1.2, 3 * layers * side + 0.6),

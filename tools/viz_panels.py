@@ -20,6 +20,7 @@ import rerun.blueprint as rrb
 GAP = 1.2  # cells between neighbouring matrices
 TEXT = [225, 225, 225]
 BAR_CELLS = 64
+LEGEND_LINE = 1.9  # cells between the legend's lines: a line of text is taller than a cell of a small panel
 HEAD_COLORS = [[240, 110, 80], [80, 170, 240], [130, 210, 90], [230, 190, 50], [190, 120, 230], [70, 210, 200],
                [240, 140, 180], [170, 170, 170]]  # head h's colour in every plot and panel title
 
@@ -36,13 +37,17 @@ def short_names(names) -> list[str]:
     return [n[cut:] or n for n in names]
 
 
-def axis_labels(names) -> tuple[list[str], list[str]]:
-    """(row labels, column labels): the short joint names on both axes when they are short (iiwa: 1…7);
-    else rows ``k name`` and columns ``k`` (long names across would overlap each other)."""
+def axis_labels(names) -> tuple[list[str], list[str], list[str]]:
+    """(row labels, column labels, legend): the short joint names on both axes when they are short
+    (iiwa: 1…7); else joint numbers on both axes and a legend ``k name`` beside the grid (long names on
+    the axes would crowd each other and shrink the matrices)."""
     short = short_names(names)
     if max(len(n) for n in short) <= 3:
-        return short, short
-    return [f"{k + 1} {n}" for k, n in enumerate(short)], [str(k + 1) for k in range(len(short))]
+        return short, short, []
+    numbers = [str(k + 1) for k in range(len(short))]
+    tail = os.path.commonprefix([n[::-1] for n in short])[::-1]  # a shared suffix such as "_joint"
+    cut = len(tail) if tail.startswith("_") and all(len(n) > len(tail) for n in short) else 0
+    return numbers, numbers, [f"{k + 1} {n[: len(n) - cut]}" for k, n in enumerate(short)]
 
 
 def _at(row: int, col: int, n: int) -> list[float]:
@@ -57,18 +62,24 @@ def _left(names) -> tuple[float, float]:
     return x_labels, 2 * x_labels - 4.0
 
 
+def _legend_width(names) -> float:
+    legend = axis_labels(names)[2]
+    return 0.7 * max(map(len, legend)) + 1.0 if legend else 0.0
+
+
 def panel_bounds(names, rows: int, cols: int) -> rrb.VisualBounds2D:
     """The panel's extent (row titles to colour-bar values), so it opens filling its view."""
     n = len(names)
-    return rrb.VisualBounds2D(x_range=[_left(names)[1] - 3.0, cols * (n + GAP) + 1.5],
-                              y_range=[-1.6, rows * (n + GAP) + 4.6])
+    bottom = max(rows * (n + GAP) + 4.6, LEGEND_LINE * n + 1.0 if axis_labels(names)[2] else 0.0)
+    return rrb.VisualBounds2D(x_range=[_left(names)[1] - 3.0, cols * (n + GAP) + 1.5 + _legend_width(names)],
+                              y_range=[-1.6, bottom])
 
 
 def log_panel_layout(rec: rr.RecordingStream, path: str, names, row_titles: list[str], heads: int) -> None:
     """Static part of a panel: every matrix's place, the heads' names over the top row (in head h's colour),
     each row's title at its left, joint names on the axes, and the colour bar's place under the grid."""
     n, rows = len(names), len(row_titles)
-    row_labels, col_labels = axis_labels(names)
+    row_labels, col_labels, legend = axis_labels(names)
     x_labels, x_titles = _left(names)
     for r in range(rows):
         for c in range(heads):
@@ -88,6 +99,10 @@ def log_panel_layout(rec: rr.RecordingStream, path: str, names, row_titles: list
     width = heads * (n + GAP) - GAP
     rec.log(f"{path}/scale", rr.Transform3D(translation=[0, bottom + 1.9, 0], scale=[width / BAR_CELLS, 0.6, 1]),
             static=True)
+    if legend:  # joint k's name, right of the grid, a line per joint (labels are centred on their point)
+        x = width + 0.5 + _legend_width(names) / 2
+        rec.log(f"{path}/labels/legend", rr.Points2D([[x, LEGEND_LINE * (i + 0.5)] for i in range(n)], labels=legend,
+                                                     radii=0.0, colors=TEXT), static=True)
 
 
 def log_panel_values(rec: rr.RecordingStream, path: str, mats: list[list[np.ndarray]], lo: float, hi: float,
