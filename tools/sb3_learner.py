@@ -103,13 +103,14 @@ def train_sb3(algo: str, params: dict, robot: str, task: str, seed: int, minutes
                 row = summary_row(self.num_timesteps, summary) | {"train_s": train_s}
                 with (run_dir / "metrics.jsonl").open("a") as fh:
                     fh.write(json.dumps(row) + "\n")
+                if done:  # saved before the last report: Ray Tune may end the trial at it (its budget)
+                    self.model.save(run_dir / "model.zip")
                 if report is not None:
                     report(row)
             return not done
 
     try:
         model.learn(total_timesteps=10**12, callback=Evaluate())
-        model.save(run_dir / "model.zip")
     finally:
         env.close()
         eval_env.close()
