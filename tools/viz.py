@@ -111,6 +111,11 @@ def robot_view(name: str, reach: float, contents=("+ /**",), focus: np.ndarray |
                              eye_controls=rrb.EyeControls3D(position=list(eye), look_target=list(look)))
 
 
+def task_points(episodes) -> np.ndarray:
+    """Every end-effector position and goal of recorded episodes: what a camera should frame."""
+    return np.vstack([np.vstack([e.arrays()["p_ee"], e.arrays()["goal"][None]]) for e in episodes])
+
+
 def framing_camera(points: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
     """(eye, look target) for a camera that sees the base, the arm's height and every point."""
     box = np.vstack([points, [0.0, 0.0, 0.0], [0.0, 0.0, 0.8 * reach]])  # base and the arm's upright height

@@ -21,6 +21,7 @@ from tools.viz import (
     log_urdf,
     open_recording,
     robot_view,
+    task_points,
 )
 
 
@@ -58,7 +59,7 @@ def inspect_recording(
     env = TrackingEnv(spec, task)
     try:
         runs = [run_episode(env, policy, HELD_OUT_SEED + e) for e in range(episodes)]
-        focus = np.vstack([np.vstack([r.arrays()["p_ee"], r.arrays()["goal"][None]]) for r in runs])
+        focus = task_points(runs)
         layers, heads = gt_shape(actor)
         bp = inspect_blueprint(env.chain.names, float(np.sum(env.chain.link_lengths)), layers, heads, focus, episodes)
         rec = open_recording(out, f"inspect_{spec.name}", bp)

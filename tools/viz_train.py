@@ -31,6 +31,7 @@ from tools.viz import (
     log_urdf,
     open_recording,
     robot_view,
+    task_points,
 )
 from tools.viz_panels import head_color
 
@@ -160,5 +161,5 @@ def _dls_metrics(trainer) -> tuple[dict | None, np.ndarray | None]:
     episodes = max(1, int(getattr(trainer.cfg, "eval_episodes", 1)))
     runs = run_episodes(env, DLSController.for_env(env), episodes)
     summary = summarize(r.metrics() for r in runs)
-    focus = np.vstack([np.vstack([r.arrays()["p_ee"], r.arrays()["goal"][None]]) for r in runs])
+    focus = task_points(runs)
     return {k: summary[k]["mean"] for k in EVAL_METRICS if k in summary}, focus
