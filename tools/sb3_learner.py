@@ -103,8 +103,9 @@ def train_sb3(algo: str, params: dict, robot: str, task: str, seed: int, minutes
                 row = summary_row(self.num_timesteps, summary) | {"train_s": train_s}
                 with (run_dir / "metrics.jsonl").open("a") as fh:
                     fh.write(json.dumps(row) + "\n")
-                if done:  # saved before the last report: Ray Tune may end the trial at it (its budget)
-                    self.model.save(run_dir / "model.zip")
+                # saved at every evaluation, before its report: Ray Tune may end the trial at any report
+                # (ASHA stops a weak trial early), and the trial's latest model must survive that
+                self.model.save(run_dir / "model.zip")
                 if report is not None:
                     report(row)
             return not done
