@@ -7,10 +7,22 @@ prior = build_prior(extract_chain("robots/iiwa7.urdf"))
 prior.P  # N×N attention bias prior, P = C − D + S
 """
 
-from structprior.chain import Chain, Joint, extract_chain
+from importlib import import_module
+
 from structprior.errors import StructPriorError
 from structprior.layout import ObsField, ObsLayout
-from structprior.prior import SCHEMA_VERSION, StructuralPrior, build_prior
+
+# Imported on first use (PEP 562), so `structprior.policy` runs with numpy and onnxruntime alone: the
+# chain and prior modules need yourdfpy, trimesh and lxml, which a robot computer may not have.
+_LAZY = {"Chain": "chain", "Joint": "chain", "extract_chain": "chain", "SCHEMA_VERSION": "prior",
+         "StructuralPrior": "prior", "build_prior": "prior"}  # fmt: skip
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(import_module(f"structprior.{_LAZY[name]}"), name)
+    raise AttributeError(f"module 'structprior' has no attribute {name!r}")
+
 
 __all__ = [
     "Chain",

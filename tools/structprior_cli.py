@@ -1,4 +1,5 @@
-"""`structprior build` / `structprior show`: make, print and save a structural prior (method §1–§3)."""
+"""`structprior build` / `show`: make, print and save a structural prior (method §1–§3); `inspect`: a
+policy's Rerun recording; `export`: a trained actor as one policy file (tools/export.py)."""
 
 from __future__ import annotations
 
@@ -185,7 +186,21 @@ def parser() -> argparse.ArgumentParser:
     i.add_argument("--figure", metavar="BIASES.png", help="also write P, α_h P, tanh Δ_h and the mean attention per "
                    "layer and head of a GT policy as one figure (.png, .pdf or .svg)")
     i.set_defaults(func=cmd_inspect)
+    e = sub.add_parser("export", help="write a trained actor as one policy file (.onnx for onnxruntime, .pt2 for "
+                       "torch.export) with its observation layout, action bounds and joint names inside")
+    e.add_argument("run", metavar="CHECKPOINT_OR_RUN_DIR")
+    e.add_argument("--out", required=True, metavar="POLICY.onnx|POLICY.pt2")
+    e.add_argument("--robot", help="a ugt run: the one arm (name or URDF) the file drives (default: its first "
+                   "training arm)")
+    e.add_argument("--ee", metavar="LINK", help="end-effector link of the --robot URDF")
+    e.set_defaults(func=cmd_export)
     return p
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from tools.export import cmd_export as run
+
+    return run(args)
 
 
 def _main(argv: list[str] | None = None) -> int:
