@@ -94,6 +94,7 @@ class Policy:
         self.action_low = np.asarray(meta["action_low"], dtype=np.float32)
         self.action_high = np.asarray(meta["action_high"], dtype=np.float32)
         self.actor, self.robot = meta["actor"], meta["robot"]
+        self.name = self.actor  # the envs.evaluation.Policy protocol's table label
         self.source_sha256 = meta["source"]["sha256"]
 
     @property
@@ -146,19 +147,22 @@ class Policy:
 
 def _read_bytes(p: Path) -> bytes:
     try:
-        fd = os.open(p, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_NONBLOCK", 0))
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))  # non-blocking: a FIFO must not hang us
     except FileNotFoundError:
         raise StructPriorError(f"no policy file at {p}; make one with `structprior export RUN --out {p.name}`") from None
     except OSError as exc:
         raise StructPriorError(f"cannot open policy file {p} ({exc.strerror})") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        raise StructPriorError(f"{p} is not a regular file; give a policy file made by `structprior export`")
     with os.fdopen(fd, "rb") as fh:
-        st = os.fstat(fh.fileno())
-        if not stat.S_ISREG(st.st_mode):
-            raise StructPriorError(f"{p} is not a regular file; give a policy file made by `structprior export`")
         if st.st_size > MAX_BYTES:
             raise StructPriorError(f"{p} is {st.st_size / 2**20:.0f} MiB; a policy file is at most "
                                    f"{MAX_BYTES // 2**20} MiB — not a structprior policy")
         data = fh.read(MAX_BYTES + 1)
+    if len(data) > MAX_BYTES:  # it grew while we read it
+        raise StructPriorError(f"{p} is over {MAX_BYTES // 2**20} MiB; a policy file is at most that — refused")
     if not data:
         raise StructPriorError(f"{p} is empty (0 bytes), not a policy file; export it again")
     return data

@@ -18,6 +18,7 @@ from agents import AGNOSTIC_ACTORS, ActorPolicy, UniversalPolicy, make_actor
 from agents.checkpoint import first_line, load_checkpoint, resolve_checkpoint
 from envs import TrackingEnv
 from envs.dls import DLSController
+from envs.task import TaskConfig
 from envs.evaluation import STABILITY_LEVELS, TARGET_SETS, evaluate_policy, format_table, stability_study
 from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
@@ -92,7 +93,9 @@ def _main(argv: list[str] | None = None) -> int:
         log_test_use(["evaluate", *(sys.argv[1:] if argv is None else argv)], targets=args.targets, test_arms=arms)
     if args.run == "dls":
         return evaluate_dls(args)
-    path = resolve_checkpoint(args.run).parent / "evaluation.json"
+    if args.run.endswith(".onnx"):
+        return evaluate_file(args)
+    path = resolve_checkpoint(args.run).parent / "evaluation.json"  # a policy file writes nothing
     if os.path.lexists(path) and not path.is_file():  # checked before minutes of evaluation, not after
         raise StructPriorError(f"{path} is not a regular file, and evaluate writes its results there; move it away")
     policy, cfg, ck = load_policy(args.run)
@@ -128,6 +131,36 @@ def _main(argv: list[str] | None = None) -> int:
     env.close()
     atomic_write_text(path, json.dumps(out, indent=1))
     print(f"\nwrote {path}")
+    return 0
+
+
+def evaluate_file(args) -> int:
+    """`evaluate POLICY.onnx`: an exported policy (structprior.policy, onnxruntime) on the robot and task
+    its metadata names (``--robot``: the same arm from another URDF path), beside the DLS controller."""
+    from structprior.policy import load
+
+    if args.stability or args.ee:
+        raise StructPriorError("--stability and --ee are for checkpoints; evaluate the run directory instead")
+    policy = load(args.run)
+    try:
+        spec = robots.RobotSpec.from_dict(policy.meta["robot_spec"])
+        task = TaskConfig.from_dict(dict(policy.meta["task"]))
+    except (KeyError, TypeError) as exc:
+        raise StructPriorError(f"{args.run}: its robot or task metadata is unusable ({first_line(exc)})") from None
+    if args.robot:
+        spec = resolve_robots(args.robot)[0]
+    env = TrackingEnv(spec, task)
+    try:
+        if env.layout.to_dict() != policy.layout.to_dict() or list(env.chain.names) != policy.joint_names:
+            raise StructPriorError(f"{args.run} reads {policy.obs_dim} values for joints {policy.joint_names}; "
+                                   f"this arm ({spec.name}) gives {env.layout.dim} for {env.chain.names}")
+        results = {policy.name: evaluate_policy(env, policy, args.episodes, seed0=seed0(args))[0],
+                   "dls": evaluate_policy(env, DLSController.for_env(env), args.episodes, seed0=seed0(args))[0]}
+    finally:
+        env.close()
+    print(f"{policy.name} (policy file) on {spec.name}, step {policy.meta['source'].get('step')}, "
+          f"{args.episodes} {args.targets} episodes")
+    print(format_table(results))
     return 0
 
 
