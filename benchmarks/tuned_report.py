@@ -47,8 +47,9 @@ def load_search(path: Path) -> tuple:
     return search, params
 
 
-def train_and_test(search, params: dict, seed: int, out: Path, runs: Path) -> dict:
-    """One fresh-seed run of ``params`` for the search's budget, then its episodes on the test targets."""
+def train_and_test(search, params: dict, seed: int, out: Path, runs: Path, targets: str = "test") -> dict:
+    """One fresh-seed run of ``params`` for the search's budget, then its episodes on ``targets``
+    (the test targets, each use logged; benchmarks that choose nothing may use validation)."""
     import torch
 
     import robots
@@ -85,12 +86,13 @@ def train_and_test(search, params: dict, seed: int, out: Path, runs: Path) -> di
             trainer.close()
         policy, cfg, ck = load_policy(str(run_dir))
         step, spec, task = ck["step"], robots.RobotSpec.from_dict(cfg.robot_spec), cfg.task
-    log_test_use(["tuned_report", search.name, str(seed)], targets="test", robot=search.robot, learner=search.name)
+    if targets == "test":
+        log_test_use(["tuned_report", search.name, str(seed)], targets="test", robot=search.robot, learner=search.name)
     env = TrackingEnv(spec, task)
     try:
         with torch.no_grad():
-            seed0 = TARGET_SETS["test"]
-            result = {"learner": search.name, "seed": seed, "step": step, "targets": "test", "params": params,
+            seed0 = TARGET_SETS[targets]
+            result = {"learner": search.name, "seed": seed, "step": step, "targets": targets, "params": params,
                       "final": episodes_of(env, policy, EPISODES, 0.0, "start", 0, seed0),
                       "dls_final": episodes_of(env, DLSController.for_env(env), EPISODES, 0.0, "start", 0, seed0)}
     finally:

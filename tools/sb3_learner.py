@@ -3,7 +3,8 @@ tuned report (issue 26, item 3): the same env (PyBullet, one env, the search's r
 same validation targets and metrics, the same clock (``train_s``: training seconds, evaluations not
 counted) as our own learners.
 
-A search names ``algo = "sb3_td3"`` or ``"sb3_sac"``; its ``[space]`` and ``set`` keys are ``sb3.NAME``
+A search names ``algo = "sb3_td3"`` or ``"sb3_sac"`` (SB3's MLP policy) or ``"sb3_td3_gt"`` / ``"sb3_sac_gt"``
+(our GT as SB3's actor, agents.sb3); its ``[space]`` and ``set`` keys are ``sb3.NAME``
 for the SB3 constructor arguments below (each with its allowed range), plus ``sb3.action_noise``
 (TD3: the σ of Gaussian exploration noise as a fraction of the velocity bound; SB3's default is none,
 its TD3 example uses 0.1). The networks are SB3's defaults (400-300 for TD3, 256-256 for SAC).
@@ -19,7 +20,8 @@ import numpy as np
 
 from structprior.errors import StructPriorError, printable
 
-ALGOS = {"sb3_td3": "TD3", "sb3_sac": "SAC"}
+ALGOS = {"sb3_td3": "TD3", "sb3_sac": "SAC", "sb3_td3_gt": "TD3", "sb3_sac_gt": "SAC"}
+GT_POLICIES = {"sb3_td3_gt": "GTPolicy", "sb3_sac_gt": "GTSACPolicy"}  # our GT actor inside SB3 (agents.sb3)
 # (low, high, integer?) of every setting a search may give; the SB3 defaults apply to the rest
 SETTINGS = {
     "learning_rate": (1e-7, 1.0, False),
@@ -35,7 +37,7 @@ SETTINGS = {
     "target_policy_noise": (0.0, 1.0, False),  # TD3 only
 }
 TD3_ONLY = {"action_noise", "policy_delay", "target_policy_noise"}
-DEFAULTS = {"sb3_td3": {"action_noise": 0.1}, "sb3_sac": {}}  # SB3's TD3 example's exploration noise
+DEFAULTS = {"sb3_td3": {"action_noise": 0.1}, "sb3_sac": {}, "sb3_td3_gt": {"action_noise": 0.1}, "sb3_sac_gt": {}}  # SB3's TD3 example's exploration noise
 
 
 def check_settings(algo: str, params: dict) -> dict:
@@ -46,7 +48,7 @@ def check_settings(algo: str, params: dict) -> dict:
         if name not in SETTINGS:
             raise StructPriorError(f"{printable(key, 80)}: not a setting of the SB3 learners; known: "
                                    + ", ".join(f"sb3.{k}" for k in SETTINGS))
-        if algo == "sb3_sac" and name in TD3_ONLY:
+        if ALGOS[algo] == "SAC" and name in TD3_ONLY:
             raise StructPriorError(f"{key}: a TD3 setting; sb3_sac has none of {', '.join(sorted(TD3_ONLY))}")
         lo, hi, integer = SETTINGS[name]
         ok = isinstance(value, int | float) and not isinstance(value, bool) and lo <= value <= hi
@@ -88,7 +90,12 @@ def train_sb3(algo: str, params: dict, robot: str, task: str, seed: int, minutes
     sigma = kw.pop("action_noise", None)
     if sigma:
         kw["action_noise"] = NormalActionNoise(np.zeros(env.n), sigma * env.a_max * np.ones(env.n))
-    model = getattr(sb3, ALGOS[algo])("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kw)
+    policy = "MlpPolicy"
+    if algo in GT_POLICIES:  # the GT with the env's prior as SB3's actor; SB3's MLP critics
+        from agents import sb3 as gt
+
+        policy, kw["policy_kwargs"] = getattr(gt, GT_POLICIES[algo]), gt.gt_policy_kwargs(env)
+    model = getattr(sb3, ALGOS[algo])(policy, env, seed=seed, device="cpu", verbose=0, **kw)
     t0, eval_s = time.perf_counter(), [0.0]
     budget = 60.0 * minutes
 
