@@ -20,6 +20,7 @@ import dataclasses
 import json
 import shutil
 import sys
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,7 @@ from structprior.files import atomic_write_text  # noqa: E402
 from tools.common import run_cli  # noqa: E402
 
 EPISODES = 10
+TRACKED_LEVEL = 0.9  # "time to 90 % tracked" (issue 26)
 METRICS = {"rmse": -1, "max_deviation": -1, "tracked": 1, "success": 1}  # sign: +1 higher is better
 
 
@@ -148,18 +150,63 @@ def aggregate(out: Path, reps: int = 2000) -> str:
         n = len(v["rmse"])
         lines.append(f"| {name} | {n} | {steps} | {cell['tracked']} | {cell['success']} | {cell['rmse']} "
                      f"| {cell['max_deviation']} |")
-    names = list(per)
-    if len(names) == 2:
-        a, b = names
-        p = improvement(np.array(per[a]["rmse"]), np.array(per[b]["rmse"]), -1, f"tuned/{a}>{b}", reps)
-        lines.append(f"\nP({a} RMSE < {b} RMSE) = {p['p']:.2f} [{p['ci'][0]:.2f}, {p['ci'][1]:.2f}]")
-        stats["improvement"] = {f"{a}<{b} rmse": p}
+    best = min(per, key=lambda k: stats[k]["rmse"]["iqm"])  # the lowest test RMSE (IQM) against each other
+    stats["improvement"] = {}
+    for other in (k for k in per if k != best):
+        p = improvement(np.array(per[best]["rmse"]), np.array(per[other]["rmse"]), -1, f"tuned/{best}>{other}", reps)
+        lines.append(f"\nP({best} RMSE < {other} RMSE) = {p['p']:.2f} [{p['ci'][0]:.2f}, {p['ci'][1]:.2f}]")
+        stats["improvement"][f"{best}<{other} rmse"] = p
+    lines += ["", *time_table(out, rows, stats, reps)]
     atomic_write_text(out / "aggregate.json", json.dumps(stats, indent=1))
     table = "\n".join(lines)
     if (out / "searches").is_dir():
         table = "Searches (validation targets):\n\n" + search_table(out) + "\n\nTest targets, fresh seeds:\n\n" + table
     atomic_write_text(out / "tables.md", table + "\n")
     return table
+
+
+def time_to_tracked(run: Path, level: float = TRACKED_LEVEL) -> tuple[float, bool]:
+    """Training seconds to the first validation evaluation with ``tracked`` ≥ level, and whether it was
+    reached; unreached: the last evaluation's training seconds (the budget), a lower bound."""
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    hit = next((r for r in rows if r.get("tracked", 0.0) >= level), None)
+    return (float(hit["train_s"]), True) if hit else (float(rows[-1]["train_s"]), False)
+
+
+def ratio_ci(a: np.ndarray, b: np.ndarray, key: str, reps: int) -> tuple[float, float, float]:
+    """IQM(a) / IQM(b) and its 95 % percentile-bootstrap CI, each learner's seeds resampled on their own."""
+    from tools.aggregate import iqm
+
+    rng = np.random.default_rng(zlib.crc32(key.encode()))
+    r = iqm(rng.choice(a, (reps, len(a))), axis=1) / iqm(rng.choice(b, (reps, len(b))), axis=1)
+    lo, hi = np.percentile(r, [2.5, 97.5])
+    return float(iqm(a) / iqm(b)), float(lo), float(hi)
+
+
+def time_table(out: Path, rows: dict, stats: dict, reps: int) -> list[str]:
+    """Time to 90 % tracked on the validation curve of each fresh-seed run (training seconds; evaluations
+    not counted), IQM [95 % CI] over seeds with unreached runs at their budget, and each learner's
+    ratio to the fastest."""
+    from tools.aggregate import estimate
+
+    times = {}
+    for name, v in rows.items():
+        got = [time_to_tracked(out / f"{name}_seed{x['seed']}") for x in v]
+        times[name] = (np.array([t for t, _ in got]), sum(ok for _, ok in got))
+    lines = [f"Time to {TRACKED_LEVEL:.0%} tracked (validation curve, training seconds; a run that never got "
+             "there counts at its budget, so those IQMs are lower bounds):", "",
+             "| learner | reached | time s, IQM [95 % CI] | ratio to the fastest [95 % CI] |", "|---|---|---|---|"]
+    est = {k: estimate(list(t), f"tuned/{k}/time90", reps) for k, (t, _) in times.items()}
+    fastest = min(times, key=lambda k: est[k]["iqm"])
+    for name, (t, ok) in times.items():
+        e = est[name]
+        r = ratio_ci(t, times[fastest][0], f"tuned/{name}/{fastest}/time90", reps)
+        low = "" if ok == len(t) else "≥ "
+        ratio = "1 (the fastest)" if name == fastest else f"{low}{r[0]:.2f} [{r[1]:.2f}, {r[2]:.2f}]"
+        lines.append(f"| {name} | {ok} of {len(t)} | {low}{e['iqm']:.0f} [{e['iqm_ci'][0]:.0f}, {e['iqm_ci'][1]:.0f}] "
+                     f"| {ratio} |")
+        stats[name]["time_to_90_tracked"] = e | {"reached": ok, "ratio_to_fastest": r}
+    return lines
 
 
 def _cell(e: dict, scale: float) -> str:

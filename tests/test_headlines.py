@@ -87,3 +87,15 @@ def test_the_tuned_block_is_its_files(name):
         assert all(e["targets"] == "test" for e in mine) and len({e["seed"] for e in mine}) == len(mine) >= 5
         rmse = [e["final"]["summary"]["rmse"]["mean"] for e in mine]
         assert agg[learner]["rmse"]["iqm"] == pytest.approx(scipy.stats.trim_mean(rmse, 0.25), rel=1e-5)
+        # time to 90 % tracked: each seed's first validation evaluation at tracked ≥ 0.9, else its budget
+        times = []
+        for e in sorted(mine, key=lambda e: e["seed"]):
+            curve = [json.loads(x) for x in (out / f"{learner}_seed{e['seed']}" / "metrics.jsonl").read_text().splitlines()
+                     if x.strip()]  # fmt: skip
+            hit = next((r for r in curve if r.get("tracked", 0) >= 0.9), curve[-1])
+            times.append(hit["train_s"])
+        got = agg[learner]["time_to_90_tracked"]
+        assert sorted(got["values"]) == pytest.approx(sorted(times), rel=1e-5)  # stored to 6 digits
+        assert got["reached"] == sum(any(json.loads(x).get("tracked", 0) >= 0.9 for x in
+                                         (out / f"{learner}_seed{e['seed']}" / "metrics.jsonl").read_text().splitlines())
+                                     for e in mine)  # fmt: skip
