@@ -1,6 +1,7 @@
 """Damped least-squares resolved-rate controller: the reference every comparison table carries.
 
-q̇ = Jᵀ(JJᵀ + λ²I)⁻¹(ṗ_ref + K(p_ref − p_ee)), clipped to ±a_max, with J from Pinocchio.
+q̇ = Jᵀ(JJᵀ + λ²I)⁻¹(ṗ_ref + K(p_ref − p_ee)), clipped to ±a_max, with J from Pinocchio; ṗ_ref is the
+reference's velocity (the line's constant one, or any path's from reset info["path"]).
 It is a policy like a learned actor (``act(obs) → action``), but it keeps the episode clock: the
 paper's observation has no time, so ``reset(obs)`` records p_0 and each ``act`` advances t by one.
 It aims at p_ref(t+1), the point the reward will measure after this action. It reads the
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs.task import TaskConfig, observation_layout, reference_point
+from envs.task import TaskConfig, observation_layout, path_point, reference_point
 from structprior.kinematics import PinocchioArm
 from structprior.layout import ObsLayout
 
@@ -35,6 +36,7 @@ class DLSController:
         self.layout.require("q", "p_ee", "goal")
         self.t = 0
         self.p0 = np.zeros(3)
+        self.path = None
 
     @classmethod
     def for_env(cls, env, **kw) -> DLSController:
@@ -47,12 +49,18 @@ class DLSController:
         self.t = 0
         p0 = info.get("p_ref") if isinstance(info, dict) else None
         self.p0 = np.asarray(self.layout.get(obs, "p_ee") if p0 is None else p0, dtype=float)
+        path = info.get("path") if isinstance(info, dict) else None  # any trajectory's whole reference
+        self.path = None if path is None else np.asarray(path, dtype=float)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         T, dt, get = self.cfg.reference_horizon, self.cfg.control_dt, self.layout.get
         q, p, g = (np.asarray(get(obs, f), dtype=float) for f in ("q", "p_ee", "goal"))
-        p_ref = reference_point(self.p0, g, self.t + 1, T)
-        v_ref = (g - self.p0) / (T * dt) if self.t + 1 <= T else np.zeros(3)
+        if self.path is None:  # the line p_0 → g at constant speed
+            p_ref = reference_point(self.p0, g, self.t + 1, T)
+            v_ref = (g - self.p0) / (T * dt) if self.t + 1 <= T else np.zeros(3)
+        else:  # any path: its next point, and its velocity there as the feed-forward term
+            p_ref = path_point(self.path, self.t + 1)
+            v_ref = (p_ref - path_point(self.path, self.t)) / dt
         self.t += 1
         J = self.kin.jacobian(q)
         v = v_ref + self.gain * (p_ref - p)

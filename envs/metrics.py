@@ -39,6 +39,18 @@ def distance_to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarr
     return np.linalg.norm(p - (a + s[:, None] * ab), axis=1)
 
 
+def distance_to_polyline(p: np.ndarray, points: np.ndarray, block: int = 256) -> np.ndarray:
+    """Distance of each row of ``p`` to the polyline through ``points`` (K, 3) (a curved reference's path)."""
+    a, ab = points[:-1], np.diff(points, axis=0)
+    denom = np.einsum("ij,ij->i", ab, ab)
+    out = np.empty(len(p))
+    for i in range(0, len(p), block):  # blocks keep the pairs table small for long user paths
+        rel = p[i : i + block, None, :] - a[None]
+        s = np.clip(np.einsum("bkj,kj->bk", rel, ab) / np.where(denom > 0, denom, 1.0), 0.0, 1.0)
+        out[i : i + block] = np.linalg.norm(rel - s[..., None] * ab[None], axis=-1).min(axis=1)
+    return out
+
+
 # the strict tracking criterion (issue 26): an episode is *tracked* when its time-aligned error stays
 # within TRACKED_MAX_ERROR at every step and it ends within TRACKED_END_ERROR of the goal; the paper's
 # "success" (within 5 cm of the goal at any step) also credits a controller that rushes to the goal
@@ -53,8 +65,12 @@ def episode_metrics(
     rewards: np.ndarray,
     actions: np.ndarray,
     threshold: float | None = None,
+    path: np.ndarray | None = None,
 ) -> dict[str, float]:
     """Per-episode metrics of method §7. Steps are counted from 1 (the state after action 1).
+
+    ``path``: a curved reference's whole path (T+1, 3); the path deviation is then the distance to it,
+    for the paper's line (None) the distance to the segment from the start to the goal.
 
     ``time_to_success`` is NaN when the episode never comes within ``threshold`` (m; None: the
     default task's ``success_threshold``) of the goal.
@@ -71,7 +87,8 @@ def episode_metrics(
         "time_to_success": float(hit[0] + 1) if len(hit) else math.nan,
         "min_distance": float(d.min()),
         "rmse": float(np.sqrt(np.mean(track**2))),
-        "max_deviation": float(distance_to_segment(p_ee, p_ee[0], goal).max()),
+        "max_deviation": float((distance_to_segment(p_ee, p_ee[0], goal) if path is None
+                                else distance_to_polyline(p_ee, path)).max()),  # fmt: skip
         "end_point_error": float(d[-1]),
         "path_length": float(np.linalg.norm(steps, axis=1).sum()),
         "action_smoothness": float(np.linalg.norm(da, axis=1).mean()) if len(da) else 0.0,
@@ -130,10 +147,12 @@ class EpisodeRecorder:
         self.rewards: list[float] = []
         self.actions: list[np.ndarray] = []
         self.goal = np.zeros(3)
+        self.path: np.ndarray | None = None
 
     def reset(self, obs: np.ndarray, info: dict) -> None:
         self.__init__(self.layout, self.cfg)
         self.goal = np.asarray(self.layout.get(obs, "goal"), dtype=float)
+        self.path = None if info.get("path") is None else np.asarray(info["path"], dtype=float)
         self._add(obs, info)
 
     def _add(self, obs: np.ndarray, info: dict) -> None:
@@ -160,6 +179,6 @@ class EpisodeRecorder:
 
     def metrics(self) -> dict[str, float]:
         a = self.arrays()
-        out = episode_metrics(a["p_ee"], a["p_ref"], a["goal"], a["rewards"], a["actions"], self.threshold)
+        out = episode_metrics(a["p_ee"], a["p_ref"], a["goal"], a["rewards"], a["actions"], self.threshold, self.path)
         out.update(stability_metrics(a["p_ee"], a["p_ref"], self.threshold))
         return out

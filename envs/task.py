@@ -35,8 +35,8 @@ TARGET_BATCH = 256  # FK samples per target-sampling round
 
 def rule(default, kind: str, low: float = -math.inf, high: float = math.inf):
     """A task field: ``default`` and its rule — ``kind`` "int" (an integer in [low, high]), "real" (a
-    finite number in [low, high]), "positive" (a finite number in (low, high]) or "bool". Its help is
-    the comment on its line."""
+    finite number in [low, high]), "positive" (a finite number in (low, high]), "bool", "trajectory"
+    (families or a file, envs.trajectory) or "timing". Its help is the comment on its line."""
     return field(default=default, metadata={"rule": (kind, low, high)})
 
 
@@ -66,6 +66,12 @@ class TaskConfig:
     # m from the home end-effector position (ours: no trivial episodes)
     min_target_distance: float = rule(0.10, "real", 0.0)
     max_target_tries: int = rule(20000, "int", 1, 10**8)  # FK samples before the target box is declared unreachable
+    # the reference (envs.trajectory): families sampled per episode, comma-separated (line, arc, figure8,
+    # spline), or a user's CSV/NPY file of t, x, y, z rows; the paper's task is the line only
+    trajectory: str = rule("line", "trajectory")
+    timing: str = rule("constant", "timing")  # the timing law along the path: constant speed or min_jerk
+    preview: int = rule(0, "int", 0, 50)  # tracking: K reference points ahead in the observation (field preview)
+    preview_stride: int = rule(4, "int", 1, 1000)  # control steps between preview points
 
     def __post_init__(self):
         self.validate()
@@ -78,6 +84,9 @@ class TaskConfig:
             raise StructPriorError(f"unknown task variant {_show(self.variant)}; known: {', '.join(VARIANT_FIELDS)}")
         for name, (kind, low, high) in FIELD_RULES.items():
             object.__setattr__(self, name, _check_field(name, getattr(self, name), kind, low, high))
+        if self.variant == "paper" and (self.trajectory, self.timing, self.preview) != ("line", "constant", 0):
+            raise StructPriorError("the paper task follows the paper's line at constant speed, with no preview; "
+                                   "use task tracking for other trajectories")  # fmt: skip
         return self
 
     @property
@@ -110,6 +119,16 @@ def _show(v) -> str:
 
 def _check_field(name: str, v, kind: str, low: float, high: float):
     """``v`` as the field's plain type, or a one-line error naming the field and its range."""
+    if kind in ("trajectory", "timing"):
+        from envs.trajectory import TIMINGS, families, is_file
+
+        if not isinstance(v, str) or not v:
+            raise StructPriorError(f"task field {name} must be a string, got {_show(v)}")
+        if kind == "timing" and v not in TIMINGS:
+            raise StructPriorError(f"task field timing must be one of {', '.join(TIMINGS)}, got {_show(v)}")
+        if kind == "trajectory" and not is_file(v):
+            families(v)
+        return v
     is_bool = isinstance(v, bool | np.bool_)
     if kind == "bool":
         if not is_bool:
@@ -184,6 +203,7 @@ class Snapshot(NamedTuple):
     p0: Any  # end-effector position at the episode start, m
     t: Any  # control steps taken in this episode (int or (E,) tensor)
     a_prev: Any = None  # the last applied (clipped) action, rad/s; zeros after a reset
+    path: Any = None  # the episode's reference p_ref(0…T) (T+1, 3) or (E, T+1, 3); None: the line p_0 → goal
 
 
 def column(x, like):
@@ -195,32 +215,38 @@ def column(x, like):
 
 @dataclass(frozen=True)
 class FieldDef:
-    size: Callable[[int], int]  # of the joint count N
+    size: Callable[[int, TaskConfig], int]  # of the joint count N and the task (0: not in the observation)
     unit: str
     meaning: str
     value: Callable[[Snapshot, TaskConfig], Any]
 
 
 FIELDS: dict[str, FieldDef] = {
-    "q": FieldDef(lambda n: n, "rad", "joint angles, chain order", lambda s, c: s.q),
+    "q": FieldDef(lambda n, c: n, "rad", "joint angles, chain order", lambda s, c: s.q),
     "qd": FieldDef(
-        lambda n: n, "rad/s", "joint velocities (PyBullet: measured; twin: (q_t − q_{t−1})/Δt)", lambda s, c: s.qd
+        lambda n, c: n, "rad/s", "joint velocities (PyBullet: measured; twin: (q_t − q_{t−1})/Δt)", lambda s, c: s.qd
     ),
-    "p_ee": FieldDef(lambda n: 3, "m", "end-effector position in the base frame", lambda s, c: s.p_ee),
-    "goal": FieldDef(lambda n: 3, "m", "target position g in the base frame", lambda s, c: s.goal),
-    "phase": FieldDef(lambda n: 1, "1", "episode phase t / T (T = reference horizon)", lambda s, c: _phase(s, c)),
+    "p_ee": FieldDef(lambda n, c: 3, "m", "end-effector position in the base frame", lambda s, c: s.p_ee),
+    "goal": FieldDef(lambda n, c: 3, "m", "target position g in the base frame", lambda s, c: s.goal),
+    "phase": FieldDef(lambda n, c: 1, "1", "episode phase t / T (T = reference horizon)", lambda s, c: _phase(s, c)),
     "ref_err": FieldDef(
-        lambda n: 3,
+        lambda n, c: 3,
         "cm",
         "p_ref(t+1) − p_ee: the point the next reward measures, from the end-effector",
         lambda s, c: 100.0 * (_next_reference(s, c) - s.p_ee),
     ),
-    "a_prev": FieldDef(lambda n: n, "rad/s", "the previous (applied) action", lambda s, c: s.a_prev),
+    "a_prev": FieldDef(lambda n, c: n, "rad/s", "the previous (applied) action", lambda s, c: s.a_prev),
+    "preview": FieldDef(
+        lambda n, c: 3 * c.preview,
+        "cm",
+        "p_ref(t+1+k·stride) − p_ee, k = 1…K (task preview = K, preview_stride): the path ahead",
+        lambda s, c: _preview(s, c),
+    ),
 }
 
 VARIANT_FIELDS: dict[str, tuple[str, ...]] = {
     "paper": ("q", "qd", "p_ee", "goal"),
-    "tracking": ("q", "qd", "p_ee", "goal", "phase", "ref_err", "a_prev"),
+    "tracking": ("q", "qd", "p_ee", "goal", "phase", "ref_err", "a_prev", "preview"),
 }
 
 TASKS = {
@@ -243,7 +269,30 @@ def _phase(s: Snapshot, c: TaskConfig):
 
 
 def _next_reference(s: Snapshot, c: TaskConfig):
-    return reference_point(s.p0, s.goal, column(s.t + 1, s.p_ee), c.reference_horizon)
+    return reference_at(s, c, s.t + 1)
+
+
+def reference_at(s: Snapshot, c: TaskConfig, t):
+    """p_ref(t) of each arm (t: int or (E,) steps): the episode's path, or the line p_0 → goal."""
+    if s.path is None:
+        return reference_point(s.p0, s.goal, column(t, s.p_ee), c.reference_horizon)
+    return path_point(s.path, t)
+
+
+def path_point(path, t):
+    """Row min(t, T) of a path (T+1, 3), or of each arm's (E, T+1, 3) at its own t (E,)."""
+    last = path.shape[-2] - 1
+    if isinstance(path, torch.Tensor):
+        idx = torch.as_tensor(t, device=path.device).clamp(0, last).long()
+        return path[torch.arange(path.shape[0], device=path.device), idx] if path.dim() == 3 else path[idx]
+    if path.ndim == 3:
+        return path[np.arange(path.shape[0]), np.clip(np.asarray(t), 0, last)]
+    return path[min(max(int(t), 0), last)]
+
+
+def _preview(s: Snapshot, c: TaskConfig):
+    ahead = [100.0 * (reference_at(s, c, s.t + 1 + k * c.preview_stride) - s.p_ee) for k in range(1, c.preview + 1)]
+    return torch.cat(ahead, dim=-1) if isinstance(s.p_ee, torch.Tensor) else np.concatenate(ahead, axis=-1)
 
 
 def make_task(name: str = "paper", **overrides) -> TaskConfig:
@@ -256,7 +305,7 @@ def make_task(name: str = "paper", **overrides) -> TaskConfig:
 def observation_layout(cfg: TaskConfig, n: int) -> ObsLayout:
     """The named observation layout of a task variant for an N-joint arm."""
     return ObsLayout(
-        tuple(ObsField(f, FIELDS[f].size(n), FIELDS[f].unit, FIELDS[f].meaning) for f in VARIANT_FIELDS[cfg.variant])
+        tuple(ObsField(f, FIELDS[f].size(n, cfg), FIELDS[f].unit, FIELDS[f].meaning) for f in present(cfg))
     )
 
 
@@ -266,15 +315,21 @@ def observation_table() -> str:
     rows = ["| field | size | unit | meaning | tasks |", "|---|---|---|---|---|"]
     for f in dict.fromkeys(f for fs in VARIANT_FIELDS.values() for f in fs):
         spec, big = FIELDS[f], 10**6  # a size that grows with n is N's
-        size = "N" if spec.size(big) == big else str(spec.size(big))
+        size = spec.size(big, TaskConfig())
+        size = "N" if size == big else "3K" if f == "preview" else str(size)
         tasks = ", ".join(v for v, fs in VARIANT_FIELDS.items() if f in fs)
         rows.append(f"| `{f}` | {size} | {spec.unit} | {spec.meaning} | {tasks} |")
     return "\n".join(rows)
 
 
+def present(cfg: TaskConfig) -> tuple[str, ...]:
+    """The variant's fields that this task's settings give a size (preview only with preview > 0)."""
+    return tuple(f for f in VARIANT_FIELDS[cfg.variant] if FIELDS[f].size(1, cfg) > 0)
+
+
 def observe(cfg: TaskConfig, snap: Snapshot):
     """The float32 observation: the variant's fields, concatenated in layout order."""
-    parts = [FIELDS[f].value(snap, cfg) for f in VARIANT_FIELDS[cfg.variant]]
+    parts = [FIELDS[f].value(snap, cfg) for f in present(cfg)]
     if isinstance(snap.q, torch.Tensor):
         return torch.cat(parts, dim=-1).float()
     return np.concatenate(parts).astype(np.float32)

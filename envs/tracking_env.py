@@ -15,6 +15,10 @@ URDF effort limit. One control step = 10 physics steps of 1/240 s. Every episode
 steps and ends *truncated* (unless ``terminate_on_success``). Reward, reference and targets are
 ``envs.task``'s (method §6); targets are drawn from ``self.np_random``, so ``reset(seed=…)`` fixes them.
 ``robot`` is a registered name, a URDF path (its spec derived by ``robots.resolve``) or a RobotSpec.
+The reference is the task's ``trajectory`` (envs.trajectory): the paper's line by default, or each
+episode a followable path of the named families (``trajectory="arc,figure8,spline"``), or a user's
+CSV/NPY file of t, x, y, z rows (the arm starts at an IK pose of its first point; its duration is
+the episode's). ``reset``'s info then carries ``path``, the whole reference (T+1, 3).
 
 Inputs (``envs.inputs``; bad ones raise a one-line ``ValueError``): an action is N real numbers
 (array, list, tuple or tensor; a tensor is detached), shape (N,) exactly; NaN/inf are refused and a
@@ -32,6 +36,8 @@ ended episode, never step it. ``close()`` may be called twice; ``step``/``reset`
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 
@@ -40,6 +46,7 @@ from envs import inputs as I
 from envs import task as T
 from envs.bullet import bullet_client, connect, pybullet
 from envs.task import TaskConfig
+from envs.trajectory import PathSource
 from structprior.chain import Chain, extract_chain
 from structprior.errors import StructPriorError
 from structprior.kinematics import PinocchioArm
@@ -73,6 +80,11 @@ class TrackingEnv(gym.Env):
         self.box_low, self.box_high = _check_box(s)
         self.home_ee = self.kin.fk(self.home)
         self.reach = _reach(self.chain)
+        self.paths = PathSource(self.cfg, self.kin, self.lower, self.upper, self.a_max, self.reach,
+                                self.chain.origins[0], self.home)  # fmt: skip
+        if self.paths.horizon():  # a user's file: its duration is the episode's
+            self.cfg = replace(self.cfg, **self.paths.horizon())
+        self.path = None  # the episode's reference p_ref(0…T), None for the paper's line p_0 → goal
         self._check_reachable()
         self.action_space = gym.spaces.Box(-self.a_max, self.a_max, (self.n,), dtype=np.float32)
         self.layout = T.observation_layout(self.cfg, self.n)
@@ -114,7 +126,7 @@ class TrackingEnv(gym.Env):
         return q, qd, p
 
     def _obs(self, q, qd, p) -> np.ndarray:
-        return T.observe(self.cfg, T.Snapshot(q, qd, p, self.goal, self.p0, self.t, self.a_prev))
+        return T.observe(self.cfg, T.Snapshot(q, qd, p, self.goal, self.p0, self.t, self.a_prev, self.path))
 
     # --- targets ---------------------------------------------------------------------------
     def _sample_target(self, rng: np.random.Generator) -> np.ndarray:
@@ -160,14 +172,18 @@ class TrackingEnv(gym.Env):
             raise StructPriorError(f"reference_start must be 'start' or 'home', got {I.show(ref_start)}")
         super().reset(seed=seed)
         rng = self.np_random
-        q0 = self.home + (rng.normal(0.0, sigma, self.n) if sigma > 0 else 0.0)
+        if goal is not None and not self.paths.plain_line:
+            raise StructPriorError("the goal option sets the end of the line; this env's trajectory is "
+                                   f"{self.cfg.trajectory!r} (its path sets the goal)")  # fmt: skip
+        start = self.paths.start  # home, or the IK pose of a user's path's first point
+        q0 = start + (rng.normal(0.0, sigma, self.n) if sigma > 0 else 0.0)
         q0 = np.clip(q0, self.lower, self.upper)
         self.goal = goal if goal is not None else self._sample_target(rng)
         for jid in self.other_ids:  # grippers etc.: back to 0 so episodes are reproducible
             c.resetJointState(self.body, jid, 0.0, 0.0)
         home_ee = None
         if ref_start == "home":  # the reference starts where an unperturbed reset puts the end-effector
-            for jid, qi in zip(self.joint_ids, self.home):
+            for jid, qi in zip(self.joint_ids, start):
                 c.resetJointState(self.body, jid, qi, 0.0)
             home_ee = self._read()[2]
         for jid, qi in zip(self.joint_ids, q0):
@@ -179,8 +195,14 @@ class TrackingEnv(gym.Env):
         self.a_prev = np.zeros(self.n)
         q, qd, p = self._read()
         self.p0 = p.copy() if home_ee is None else home_ee
+        self.path = self.paths.sample(rng, self.p0, q0, lambda k: np.array([self._sample_target(rng) for _ in range(k)]))
+        if self.path is not None:
+            self.goal = self.path[-1].copy()
         self._ended = None
-        info = {"p_ref": self.p0.copy(), "distance": float(np.linalg.norm(p - self.goal)), "is_success": False}
+        info = {"p_ref": self.p0.copy() if self.path is None else self.path[0].copy(),
+                "distance": float(np.linalg.norm(p - self.goal)), "is_success": False}  # fmt: skip
+        if self.path is not None:
+            info["path"] = self.path.copy()
         return self._obs(q, qd, p), info
 
     def step(self, action):
@@ -196,7 +218,8 @@ class TrackingEnv(gym.Env):
             c.stepSimulation()
         self.t += 1
         q, qd, p = self._read()
-        p_ref = T.reference_point(self.p0, self.goal, self.t, self.cfg.reference_horizon)
+        p_ref = (T.reference_point(self.p0, self.goal, self.t, self.cfg.reference_horizon) if self.path is None
+                 else T.path_point(self.path, self.t))  # fmt: skip
         reward, parts = T.reward(self.cfg, p, p_ref, self.goal, a, self.a_prev, self.a_max)
         self.a_prev = a
         success, terminated, truncated = T.episode_end(self.cfg, parts["distance"], self.t)
