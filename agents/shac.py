@@ -249,6 +249,8 @@ class SHAC:
         length = 1 + torch.randint(0, T, (E,), generator=self.gen, device=self.device).cpu()
         d["t"] = (T - length).to(d["t"].dtype)
         d["goal"], d["p0"] = d["p"].clone(), d["p"].clone()
+        if "path" in d:  # a curved reference (envs.trajectory): hold still on the current position too
+            d["path"] = d["p"][:, None, :].expand_as(d["path"]).clone()
         env.load_state_dict(d)
 
     # --- the critic ---------------------------------------------------------------------------------

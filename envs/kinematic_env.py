@@ -35,6 +35,8 @@ env steps/s (``benchmarks/bench_sim.py`` prints both).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 import torch
@@ -43,6 +45,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 import robots
 from envs import inputs as I
 from envs import task as T
+from envs.trajectory import PathSource
 from envs.task import TaskConfig
 from structprior.chain import extract_chain
 from structprior.errors import StructPriorError
@@ -87,6 +90,15 @@ class KinematicTrackingVectorEnv(VectorEnv):
         self.box_low, self.box_high = torch.tensor(s.target_low, **t), torch.tensor(s.target_high, **t)
         self.home_ee = self.fk(self.home[None])[0]
         self.a_max = float(s.velocity_bound)
+        self.paths, self.path = None, None  # the line p_0 → goal; else a PathSource and (E, T+1, 3) paths
+        if (self.cfg.trajectory, self.cfg.timing) != ("line", "constant"):
+            from envs.tracking_env import _reach
+            from structprior.kinematics import PinocchioArm
+
+            self.paths = PathSource(self.cfg, PinocchioArm(str(s.urdf), chain), chain.lower, chain.upper, self.a_max,
+                                    _reach(chain), chain.origins[0], np.asarray(s.home, dtype=float))  # fmt: skip
+            self.cfg = replace(self.cfg, **self.paths.horizon())
+            self.home = torch.tensor(self.paths.start, **t)
         self.single_action_space = gym.spaces.Box(-self.a_max, self.a_max, (self.n,), dtype=np.float32)
         self.layout = T.observation_layout(self.cfg, self.n)
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (self.layout.dim,), dtype=np.float32)
@@ -98,6 +110,8 @@ class KinematicTrackingVectorEnv(VectorEnv):
         self.t = torch.zeros(E, dtype=torch.long, device=self.device)
         self.a_prev = torch.zeros(E, self.n, **t)
         self.needs_reset = torch.zeros(E, dtype=torch.bool, device=self.device)
+        if self.paths is not None:
+            self.path = torch.zeros(E, self.cfg.reference_horizon + 1, 3, **t)
         self.ready = False  # an episode is running: reset() or load_state_dict() happened
         self.gen = torch.Generator(device=self.device)
         self.gen.manual_seed(0)
@@ -137,6 +151,8 @@ class KinematicTrackingVectorEnv(VectorEnv):
             # the state is part of an autograd graph: write the new episodes into copies, not in place
             for key in _GRAPH_KEYS:
                 setattr(self, key, getattr(self, key).clone())
+        if self.paths is not None:
+            goal = self._sample_paths(idx, p, q0)
         self.q[idx] = q0
         self.qd[idx] = 0.0
         self.goal[idx] = goal
@@ -146,8 +162,23 @@ class KinematicTrackingVectorEnv(VectorEnv):
         self.a_prev[idx] = 0.0
         self.needs_reset[idx] = False
 
+    def _sample_paths(self, idx: torch.Tensor, p: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
+        """Each reset env's followable path (envs.trajectory, numpy, seeded from this env's generator);
+        its goal is the path's end."""
+        self.path = self.path.clone() if self.path.requires_grad else self.path
+        goals = []
+        for j, i in enumerate(idx.tolist()):
+            seed = int(torch.randint(0, 2**62, (1,), generator=self.gen, device=self.device))
+            rng = np.random.default_rng(seed)
+            path = self.paths.sample(rng, p[j].detach().cpu().double().numpy(), q0[j].detach().cpu().double().numpy(),
+                                     lambda m: self.sample_targets(m).cpu().double().numpy())  # fmt: skip
+            self.path[i] = torch.as_tensor(path, device=self.device, dtype=self.dtype)
+            goals.append(self.path[i, -1])
+        return torch.stack(goals)
+
     def obs(self) -> torch.Tensor:
-        return T.observe(self.cfg, T.Snapshot(self.q, self.qd, self.p, self.goal, self.p0, self.t, self.a_prev))
+        return T.observe(self.cfg, T.Snapshot(self.q, self.qd, self.p, self.goal, self.p0, self.t, self.a_prev,
+                                              self.path))  # fmt: skip
 
     def _check_open(self) -> None:
         if self.closed:
@@ -172,10 +203,13 @@ class KinematicTrackingVectorEnv(VectorEnv):
         self.detach()  # a new episode for every env: no gradient reaches back into the last ones
         self._reset_idx(torch.arange(self.num_envs, device=self.device), sigma)
         self.ready = True
-        return self.obs(), {"p_ref": self.p0.clone(), "distance": (self.p - self.goal).norm(dim=-1)}
+        info = {"p_ref": self.reference(), "distance": (self.p - self.goal).norm(dim=-1)}
+        return self.obs(), info | ({} if self.path is None else {"path": self.path.clone()})
 
     def reference(self, t: torch.Tensor | None = None) -> torch.Tensor:
         t = self.t if t is None else t
+        if self.path is not None:
+            return T.path_point(self.path, t)
         return T.reference_point(self.p0, self.goal, t.to(self.dtype)[:, None], self.cfg.reference_horizon)
 
     def _transition_eager(self, q: torch.Tensor, a: torch.Tensor, t: torch.Tensor, a_prev: torch.Tensor):
@@ -208,7 +242,7 @@ class KinematicTrackingVectorEnv(VectorEnv):
         return self.obs(), reward.float(), terminated, truncated, info
 
     def state_dict(self) -> dict:
-        keys = ("q", "qd", "p", "goal", "p0", "t", "a_prev", "needs_reset")
+        keys = ("q", "qd", "p", "goal", "p0", "t", "a_prev", "needs_reset") + (() if self.path is None else ("path",))
         return {k: getattr(self, k).detach().cpu().clone() for k in keys} | {"gen": self.gen.get_state()}
 
     def load_state_dict(self, d: dict) -> None:
@@ -220,6 +254,8 @@ class KinematicTrackingVectorEnv(VectorEnv):
         E, n = self.num_envs, self.n
         want = {"q": (E, n), "qd": (E, n), "a_prev": (E, n), "p": (E, 3), "goal": (E, 3), "p0": (E, 3)}
         want |= {"t": (E,), "needs_reset": (E,)}
+        if self.path is not None:
+            want["path"] = tuple(self.path.shape)
         missing = [k for k in (*want, "gen") if k not in d]
         if missing:
             raise StructPriorError(f"saved env state lacks {', '.join(missing)}; it is not a twin's state_dict()")

@@ -31,6 +31,7 @@ from agents.config import DEPTH, TD3_RANGES, WIDTH, NetConfig, Range, TD3Config,
 from agents.config import SHAC_RANGES, SHACConfig
 from envs import TrackingEnv
 from envs.kinematic_env import KinematicTrackingVectorEnv
+from envs.trajectory import FAMILIES, TIMINGS
 from envs.task import (
     FIELD_RULES,
     VARIANT_FIELDS,
@@ -534,6 +535,10 @@ def config_fields(cls, ranges: dict[str, Range], skip: tuple[str, ...] = ()) -> 
 def task_field(kind: str, low: float, high: float) -> st.SearchStrategy:
     if kind == "bool":
         return st.booleans()
+    if kind == "trajectory":  # one or more families (files are their own tests: tests/test_trajectory.py)
+        return st.lists(st.sampled_from(FAMILIES), min_size=1, max_size=4, unique=True).map(",".join)
+    if kind == "timing":
+        return st.sampled_from(TIMINGS)
     if kind == "int":
         return st.integers(int(low), int(high))
     return st.floats(
@@ -545,11 +550,17 @@ def task_field(kind: str, low: float, high: float) -> st.SearchStrategy:
     )
 
 
-task_configs = st.builds(
-    TaskConfig,
-    variant=st.sampled_from(list(VARIANT_FIELDS)),
-    **{name: task_field(*rule) for name, rule in FIELD_RULES.items()},
-)
+@st.composite
+def task_configs(draw) -> TaskConfig:
+    """Any valid task: every field in its range; the paper's variant follows the paper's line."""
+    d = {name: draw(task_field(*rule)) for name, rule in FIELD_RULES.items()}
+    variant = draw(st.sampled_from(list(VARIANT_FIELDS)))
+    if variant == "paper":
+        d |= {"trajectory": "line", "timing": "constant", "preview": 0}
+    return TaskConfig(variant=variant, **d)
+
+
+task_configs = task_configs()
 
 
 @st.composite
@@ -727,7 +738,7 @@ def snapshots(draw, n: int, batch: int | None):
     snap = Snapshot(vec(n), vec(n), vec(3), vec(3), vec(3), t, vec(n))
     if batch is None:
         return snap
-    return Snapshot(*(torch.as_tensor(x) for x in snap))
+    return Snapshot(*(None if x is None else torch.as_tensor(x) for x in snap))
 
 
 @fast(40)
@@ -747,13 +758,13 @@ def test_observe_matches_its_layout(variant, n, batch, data):
     assert obs.shape == ((layout.dim,) if batch is None else (batch, layout.dim))
     asnp = lambda x: np.asarray(x, dtype=np.float32)  # noqa: E731
     obs = np.asarray(obs)
-    snap_np = Snapshot(*(np.asarray(x) for x in snap))
+    snap_np = Snapshot(*(None if x is None else np.asarray(x) for x in snap))
     want = {"q": snap_np.q, "qd": snap_np.qd, "p_ee": snap_np.p_ee, "goal": snap_np.goal, "a_prev": snap_np.a_prev}
     t = np.asarray(snap_np.t, dtype=np.float64)[..., None]
     want["phase"] = t / cfg.reference_horizon
     ref = reference_point(snap_np.p0, snap_np.goal, t + 1, cfg.reference_horizon)
     want["ref_err"] = 100.0 * (ref - snap_np.p_ee)
-    assert layout.names == VARIANT_FIELDS[variant]
+    assert layout.names == tuple(f for f in VARIANT_FIELDS[variant] if f != "preview")  # preview: only with K > 0
     for name in layout.names:
         got = layout.get(obs, name)
         assert got.shape[-1] == layout.slice(name).stop - layout.slice(name).start

@@ -245,3 +245,15 @@ def log_test_use(command: list[str], **what) -> None:
             fh.write(json.dumps(row) + "\n")
     except OSError as exc:
         raise StructPriorError(f"cannot log this test-set use in {TEST_LOG} ({exc.strerror}); fix that first") from None
+
+
+def with_trajectory(task, trajectory: str | None):
+    """``task`` (a TaskConfig; None: the tracking task) following ``trajectory`` (--trajectory: families or a
+    CSV/NPY file, envs.trajectory), or ``task`` itself when none is given. Checked: one line if bad."""
+    from dataclasses import replace
+
+    from envs import make_task
+
+    if trajectory is None:
+        return task
+    return replace(task if task is not None else make_task("tracking"), trajectory=trajectory)

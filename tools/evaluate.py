@@ -20,13 +20,14 @@ from envs import TrackingEnv
 from envs.dls import DLSController
 from envs.task import TaskConfig
 from envs.evaluation import STABILITY_LEVELS, TARGET_SETS, evaluate_policy, format_table, stability_study
-from structprior.errors import StructPriorError
+from structprior.errors import StructPriorError, printable
 from structprior.files import atomic_write_text
 from structprior.layout import ObsLayout
 from structprior.prior import StructuralPrior
 from structprior.torch_kinematics import TorchArm
 from structprior.universal import MAX_JOINTS, RobotTable
-from tools.common import log_test_use, resolve_robots, run_cli, set_threads, spec_chain_and_prior, test_arms_in
+from tools.common import (log_test_use, resolve_robots, run_cli, set_threads, spec_chain_and_prior, test_arms_in,
+                          with_trajectory)
 from tools.config import RunConfig
 
 
@@ -48,7 +49,8 @@ def load_policy(path: str) -> tuple[ActorPolicy, RunConfig, dict]:
 
 def evaluate_dls(args) -> int:
     """`evaluate dls --robot R`: the reference controller's table (and stability study) alone."""
-    env = TrackingEnv(robots.resolve(args.robot or "iiwa", **({"ee": args.ee} if args.ee else {})))
+    env = TrackingEnv(robots.resolve(args.robot or "iiwa", **({"ee": args.ee} if args.ee else {})),
+                      with_trajectory(None, args.trajectory))  # fmt: skip
     dls = DLSController.for_env(env)
     summary = {"dls": evaluate_policy(env, dls, args.episodes, seed0=seed0(args))[0]}
     print(f"dls on {env.spec_robot.name}, {args.episodes} {args.targets} episodes")
@@ -72,6 +74,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--targets", choices=list(TARGET_SETS), default="validation",
                    help="validation (default: what every choice is made on) or test (only to report a final "
                         "result; each use is logged in results/test_log.jsonl)")  # fmt: skip
+    p.add_argument("--trajectory", metavar="FAMILY[,FAMILY…]|FILE", help="the reference to follow instead of the "
+                   "run's: line, arc, figure8, spline (sampled per episode) or a CSV/NPY file of t, x, y, z rows "
+                   "(s, m, base frame)")  # fmt: skip
     p.add_argument("--stability", action="store_true", help="run the method §7 perturbation study too")
     p.add_argument(
         "--threads", type=int, help="torch CPU threads (default: 1 on machines with ≤ 2 cores, else torch's default)"
@@ -108,14 +113,15 @@ def _main(argv: list[str] | None = None) -> int:
             f"{args.run} is a policy of robot '{cfg.robot}'; actors are bound to their robot's joints, drop --robot"
             " (the robot-agnostic actor ugt runs on any arm)"
         )
-    env = TrackingEnv(robots.RobotSpec.from_dict(cfg.robot_spec), cfg.task)
+    env = TrackingEnv(robots.RobotSpec.from_dict(cfg.robot_spec), with_trajectory(cfg.task, args.trajectory))
     dls = DLSController.for_env(env)
     with torch.no_grad():
         results = {
             cfg.actor: evaluate_policy(env, policy, args.episodes, seed0=seed0(args))[0],
             "dls": evaluate_policy(env, dls, args.episodes, seed0=seed0(args))[0],
         }
-    print(f"{cfg.actor} on {cfg.robot}, step {ck['step']}, {args.episodes} {args.targets} episodes")
+    print(f"{cfg.actor} on {cfg.robot}, step {ck['step']}, {args.episodes} {args.targets} episodes, trajectory "
+          f"{printable(env.cfg.trajectory)}")
     print(format_table(results))
     out = {"step": ck["step"], "robot": cfg.robot, "actor": cfg.actor, "episodes": args.episodes,
            "targets": args.targets, "metrics": results}  # fmt: skip
@@ -149,7 +155,7 @@ def evaluate_file(args) -> int:
         raise StructPriorError(f"{args.run}: its robot or task metadata is unusable ({first_line(exc)})") from None
     if args.robot:
         spec = resolve_robots(args.robot)[0]
-    env = TrackingEnv(spec, task)
+    env = TrackingEnv(spec, with_trajectory(task, args.trajectory))
     try:
         if env.layout.to_dict() != policy.layout.to_dict() or list(env.chain.names) != policy.joint_names:
             raise StructPriorError(f"{args.run} reads {policy.obs_dim} values for joints {policy.joint_names}; "
@@ -185,7 +191,7 @@ def evaluate_agnostic(args, policy: ActorPolicy, cfg: RunConfig, ck: dict, path)
                                    f"{MAX_JOINTS}: leave it out")  # fmt: skip
     for spec in specs:
         prior = priors[spec.name]
-        env = TrackingEnv(spec, cfg.task)
+        env = TrackingEnv(spec, with_trajectory(cfg.task, args.trajectory))
         try:
             arm = TorchArm(spec.urdf, spec.base, spec.ee)
             table = RobotTable(prior, env.layout, env.a_max, arm)

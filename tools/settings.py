@@ -67,6 +67,12 @@ def _task_rule(name: str) -> str:
     kind, low, high = FIELD_RULES[name]
     if kind == "bool":
         return "true or false"
+    if kind in ("trajectory", "timing"):
+        from envs.trajectory import FAMILIES, FILE_SUFFIXES, TIMINGS
+
+        if kind == "timing":
+            return "one of: " + ", ".join(TIMINGS)
+        return f"comma-separated {', '.join(FAMILIES)}, or a {'/'.join(FILE_SUFFIXES)} file"
     lo = "" if low == -math.inf else (f"> {low:g}" if kind == "positive" else f"≥ {low:g}")
     hi = "" if high == math.inf else f"≤ {high:g}"
     return " and ".join(p for p in (lo, hi) if p) or "any finite number"

@@ -14,7 +14,8 @@ import numpy as np
 from structprior.errors import StructPriorError, printable
 from structprior.files import check_distinct_outputs, check_output_path
 from structprior.prior import PRESETS, StructuralPrior
-from tools.common import chain_and_prior, check_free_space, probe_folder, resolve_robot, run_cli, staged_output
+from tools.common import (chain_and_prior, check_free_space, probe_folder, resolve_robot, run_cli, staged_output,
+                          with_trajectory)
 
 #: the summary prints the N×N matrices only up to this N (a 2000-joint arm would print 4 M numbers)
 MAX_PRINTED_MATRIX = 24
@@ -117,8 +118,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     figure = None if args.figure is None else check_figure(Path(args.figure), inputs)
     check_distinct_outputs(out=args.out, figure=figure)
     if args.policy == "dls":
-        spec, task = robots.resolve(args.robot or "iiwa"), None
-        env = TrackingEnv(spec)
+        spec, task = robots.resolve(args.robot or "iiwa"), with_trajectory(None, args.trajectory)
+        env = TrackingEnv(spec, task)
         policy, actor, label = DLSController.for_env(env), None, "dls"
         env.close()
     else:
@@ -127,7 +128,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         policy, cfg, _ = load_policy(args.policy)
         if args.robot and args.robot != cfg.robot:
             raise StructPriorError(f"{args.policy} is a policy for robot '{cfg.robot}', not '{args.robot}'")
-        spec, actor, label, task = robots.RobotSpec.from_dict(cfg.robot_spec), policy.actor, cfg.actor, cfg.task
+        spec, actor, label = robots.RobotSpec.from_dict(cfg.robot_spec), policy.actor, cfg.actor
+        task = with_trajectory(cfg.task, args.trajectory)
     if figure is not None and not hasattr(actor, "biases"):
         raise StructPriorError(f"--figure draws a GT policy's attention biases; {printable(args.policy)} is '{label}', "
                                "which has none (inspect a run trained with --actor gt)")
@@ -183,6 +185,8 @@ def parser() -> argparse.ArgumentParser:
     i.add_argument("--robot", help="robot for 'dls' (default iiwa); checked against a checkpoint's")
     i.add_argument("--episodes", type=int, default=1)
     i.add_argument("--out", metavar="FILE.rrd")
+    i.add_argument("--trajectory", metavar="FAMILY[,FAMILY…]|FILE", help="the reference to follow: line, arc, "
+                   "figure8, spline or a CSV/NPY file of t, x, y, z rows (default: the run's)")
     i.add_argument("--figure", metavar="BIASES.png", help="also write P, α_h P, tanh Δ_h and the mean attention per "
                    "layer and head of a GT policy as one figure (.png, .pdf or .svg)")
     i.set_defaults(func=cmd_inspect)

@@ -66,7 +66,7 @@ from tools.trainer import build_trainer, check_device, load_actor, load_value_cr
 
 LOGS = ("metrics.jsonl", "episodes.jsonl")
 # options that make a run's config; --resume takes its config from config.json instead
-CONFIG_FLAGS = ("preset", "task", "seed", "out", "sim", "num_envs", "updates_per_step", "warmup", "batch_size",
+CONFIG_FLAGS = ("preset", "task", "trajectory", "seed", "out", "sim", "num_envs", "updates_per_step", "warmup", "batch_size",
                 "eval_every", "eval_episodes", "checkpoint_every", "set", "compile", "algo", "init_from")  # fmt: skip
 
 
@@ -101,7 +101,10 @@ def new_config(args) -> RunConfig:
     name = args.preset or DEFAULT_PRESET
     sets = parse_sets(args.set)
     over = {key: getattr(args, flag) for flag, key in FLAG_KEYS.items() if getattr(args, flag) is not None}
+    if args.trajectory is not None:
+        over["task.trajectory"] = args.trajectory
     flags = {key: f"--{flag.replace('_', '-')}" for flag, key in FLAG_KEYS.items() if key in over}
+    flags |= {"task.trajectory": "--trajectory"} if args.trajectory is not None else {}
     said = {key: f"--set {key}" for key in sets} | flags  # how the user named each override, for errors
     cfg = make_config(args.robot, args.actor, preset_name=name, algo=args.algo, task=args.task, sim=args.sim,
                       num_envs=args.num_envs, device=args.device or "auto", compile=args.compile,
@@ -297,6 +300,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--actor", choices=CHOICES["actor"], default=None, help=setting_help("actor"))
     p.add_argument("--preset", choices=list(PRESETS), default=None, help=setting_help("preset", DEFAULT_PRESET))
     p.add_argument("--task", choices=list(TASKS), default=None, help=setting_help("task.variant"))
+    p.add_argument("--trajectory", metavar="FAMILY[,FAMILY…]|FILE", default=None, help=setting_help("task.trajectory"))
     p.add_argument("--algo", choices=CHOICES["algo"], default=None, help=setting_help("algo"))
     p.add_argument("--sim", choices=CHOICES["sim"], default=None, help=setting_help("sim"))
     p.add_argument("--num-envs", type=int, help=setting_help("num_envs"))

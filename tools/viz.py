@@ -52,7 +52,7 @@ HEATMAP_DPI = 150  # reads when a tile is maximised; a PNG of a 7-joint matrix i
 ROW_I_COL_J = rrb.TensorSliceSelection(
     width=rr.encodings.TensorDimensionSelection(1), height=rr.encodings.TensorDimensionSelection(0)
 )
-OVERLAYS = ("target", "reference", "ee_path", "p_ref", "ee")
+OVERLAYS = ("target", "reference", "ee_path", "p_ref", "ee", "preview")
 SEE_THROUGH = {"chain": [200, 205, 215, 80], "rollout": [205, 210, 220, 150]}  # RGBA of translucent meshes
 COLORS = {"ee": [255, 80, 40], "target": [40, 200, 60], "reference": [120, 120, 255], "chain": [230, 120, 30]}
 
@@ -250,7 +250,13 @@ def log_rollout(rec, env, episode, tree: rru.UrdfTree, actor=None, prefix: str =
     # markers a little wider than a wrist and labelled: labels draw over the meshes, so each marker
     # can be found even where the hand's mesh encloses the end-effector frame (Panda)
     rec.log(f"{prefix}/target", rr.Points3D([goal], radii=0.025, colors=COLORS["target"], labels=["target"]))
-    rec.log(f"{prefix}/reference", rr.LineStrips3D([[p0, goal]], radii=0.005, colors=COLORS["reference"]))
+    path = [p0, goal] if episode.path is None else episode.path  # the line, or any trajectory's whole path
+    rec.log(f"{prefix}/reference", rr.LineStrips3D([path], radii=0.005, colors=COLORS["reference"]))
+    if "preview" in env.layout:  # the K reference points ahead that the policy saw, at each step
+        ahead = arr["p_ee"][:steps, None, :] + env.layout.get(arr["obs"][:steps], "preview").reshape(steps, -1, 3) / 100
+        rec.send_columns(f"{prefix}/preview", times, rr.Points3D.columns(positions=ahead.reshape(-1, 3)).partition(
+            [ahead.shape[1]] * steps))
+        rec.log(f"{prefix}/preview", rr.Points3D.from_fields(radii=0.008, colors=COLORS["reference"]), static=True)
     pose_times = times if step is None else [*times, rr.TimeColumn(STEP, sequence=np.full(steps, step))]
     for j, name in enumerate(env.chain.names):
         rec.send_columns("transforms", pose_times, tree.get_joint_by_name(name).compute_transform_columns(
