@@ -110,19 +110,24 @@ class MultiRobotTwinEnv(_MultiRobotEnv):
         info = {key: torch.cat([o[4][key] for o in outs]) for key in outs[0][4]}
         return obs, r, term, trunc, info
 
+    def _shared(self) -> tuple[str, ...]:
+        """SHARED, and ``path`` when the task follows sampled trajectories (every robot's (E_k, T+1, 3))."""
+        return SHARED + (("path",) if getattr(self.envs[0], "path", None) is not None else ())
+
     def state_dict(self) -> dict:
-        subs = [env.state_dict() for env in self.envs]
-        out = {k: torch.cat([d[k] for d in subs]) for k in SHARED}
-        return out | {"robots": [{k: v for k, v in d.items() if k not in SHARED} for d in subs]}
+        subs, shared = [env.state_dict() for env in self.envs], self._shared()
+        out = {k: torch.cat([d[k] for d in subs]) for k in shared}
+        return out | {"robots": [{k: v for k, v in d.items() if k not in shared} for d in subs]}
 
     def load_state_dict(self, d: dict) -> None:
         """Continue from :meth:`state_dict`'s output; each robot's twin checks its part first."""
         if not isinstance(d, dict) or not isinstance(d.get("robots"), list) or len(d["robots"]) != len(self.envs):
             raise I.StructPriorError(f"saved env state is not a {len(self.envs)}-robot env's state_dict()")
-        missing = [k for k in SHARED if not isinstance(d.get(k), torch.Tensor) or d[k].shape[:1] != (self.num_envs,)]
+        shared = self._shared()
+        missing = [k for k in shared if not isinstance(d.get(k), torch.Tensor) or d[k].shape[:1] != (self.num_envs,)]
         if missing:
             raise I.StructPriorError(f"saved env state {missing[0]} is missing or not {self.num_envs} envs long")
-        self._load_parts([{k: d[k][self._rows(i)] for k in SHARED} | dict(sub) for i, sub in enumerate(d["robots"])])
+        self._load_parts([{k: d[k][self._rows(i)] for k in shared} | dict(sub) for i, sub in enumerate(d["robots"])])
 
 
 class MultiRobotPyBulletEnv(_MultiRobotEnv):

@@ -23,6 +23,7 @@ than its joint velocity bound, or a joint limit / singularity).
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +38,7 @@ MAX_FILE_BYTES = 64 * 2**20
 MAX_FILE_ROWS = 1_000_000
 FOLLOW_TOLERANCE = 0.01  # m: the kinematic DLS must stay this close to every point
 BASE_RADIUS = 0.12  # × reach: a point this close to the base origin goes through the base
+STRETCHED = 0.05  # m/rad: the Jacobian's smallest singular value of an arm at the edge of its workspace
 
 
 def families(spec: str) -> tuple[str, ...]:
@@ -148,7 +150,13 @@ def read_path_file(path: str | Path, control_dt: float) -> np.ndarray:
         if p.suffix.lower() == ".npy":
             rows = np.load(p, allow_pickle=False)
         else:
-            rows = np.loadtxt(p, delimiter=",", comments="#", ndmin=2, max_rows=MAX_FILE_ROWS + 1)
+            with p.open("r", encoding="utf-8", errors="replace") as fh:
+                first = next((ln for ln in fh if ln.strip() and not ln.lstrip().startswith("#")), "")
+            header = any(c.isalpha() for c in first.replace("e", "").replace("E", ""))  # "t,x,y,z", not 1e-3
+            with warnings.catch_warnings():  # numpy warns about header lines when max_rows is given
+                warnings.simplefilter("ignore")
+                rows = np.loadtxt(p, delimiter=",", comments="#", ndmin=2, max_rows=MAX_FILE_ROWS + 1,
+                                  skiprows=_line_of(p, first) if header else 0)  # fmt: skip
         rows = np.asarray(rows, dtype=float)
     except (ValueError, OSError, EOFError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
@@ -169,34 +177,57 @@ def read_path_file(path: str | Path, control_dt: float) -> np.ndarray:
     return np.stack([np.interp(grid, t, rows[:, k]) for k in (1, 2, 3)], axis=1)
 
 
+def _line_of(p: Path, line: str) -> int:
+    """How many lines precede and include ``line`` (a header to skip)."""
+    with p.open("r", encoding="utf-8", errors="replace") as fh:
+        for i, ln in enumerate(fh, 1):
+            if ln == line:
+                return i
+    return 0
+
+
 # --- can the arm follow it? -----------------------------------------------------------------------
 def check_followable(path: np.ndarray, kin, q0: np.ndarray, lower, upper, a_max: float, dt: float,
                      reach: float, base=(0.0, 0.0, 0.0), gain: float = 8.0, damping: float = 0.05) -> None:  # fmt: skip
     """Run the DLS controller kinematically along ``path`` from q0; raise one line at the first point it
     misses by more than FOLLOW_TOLERANCE, saying why. ``kin``: fk(q), jacobian(q) (PinocchioArm)."""
+    base = np.asarray(base, dtype=float)
+    r = np.linalg.norm(path - base, axis=1)  # geometry first: points no pose of the arm can reach
+    for bad, why in ((r > reach, lambda k: f"it lies {r[k]:.2f} m from the base, beyond the arm's reach of "
+                                           f"{reach:.2f} m (outside its workspace)"),
+                     (r < BASE_RADIUS * reach, lambda k: f"it passes through the base ({r[k]:.2f} m from its origin)")):
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise StructPriorError(f"the arm cannot follow the trajectory at {_point(k, path[k], dt)}: {why(k)}")
     q = np.asarray(q0, dtype=float).copy()
     p = kin.fk(q)
     for k in range(1, len(path)):
         target, ff = path[k], (path[k] - path[k - 1]) / dt
         J = kin.jacobian(q)
-        qd = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(3), ff + gain * (target - p))
+        # feedback on the current reference point (kinematically exact: with no error, q + q̇ dt lands on
+        # the next point); the PyBullet controller aims one step ahead instead, against its motors' lag
+        qd = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(3), ff + gain * (path[k - 1] - p))
         need = np.abs(J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(3), ff))
         q = np.clip(q + dt * np.clip(qd, -a_max, a_max), lower, upper)
         p = kin.fk(q)
         miss = float(np.linalg.norm(p - target))
         if miss > FOLLOW_TOLERANCE:
-            at = f"point {k} (t = {k * dt:.2f} s, ({', '.join(f'{x:.3f}' for x in target)}) m)"
-            r = float(np.linalg.norm(target - np.asarray(base, dtype=float)))
-            if r > reach:
-                why = f"it lies {r:.2f} m from the base, beyond the arm's reach of {reach:.2f} m"
-            elif r < BASE_RADIUS * reach:
-                why = f"it passes through the base ({r:.2f} m from its origin)"
-            elif need.max() > a_max:
+            at = _point(k, target, dt)
+            at_limit = np.flatnonzero((q <= lower + 1e-6) | (q >= upper - 1e-6))
+            if need.max() > a_max:
                 why = (f"it is too fast: joint {int(need.argmax()) + 1} would need {need.max():.2f} rad/s, "
                        f"the bound is {a_max:g}; slow it down")
+            elif np.linalg.svd(kin.jacobian(q), compute_uv=False)[-1] < STRETCHED:
+                why = "it lies at the edge of the arm's workspace (the arm is stretched out, a singularity)"
+            elif len(at_limit):
+                why = f"joint {int(at_limit[0]) + 1} is at its limit there"
             else:
-                why = "the arm cannot get there in time (a joint limit or a singularity)"
+                why = "the arm cannot get there in time (near a singularity)"
             raise StructPriorError(f"the arm cannot follow the trajectory at {at}: {why} (missed by {miss * 100:.1f} cm)")
+
+
+def _point(k: int, p: np.ndarray, dt: float) -> str:
+    return f"point {k} (t = {k * dt:.2f} s, ({', '.join(f'{x:.3f}' for x in p)}) m)"
 
 
 def solve_ik(kin, q0: np.ndarray, target: np.ndarray, lower, upper, iters: int = 200, damping: float = 0.05):
