@@ -94,7 +94,7 @@ class Policy:
         self.action_low = np.asarray(meta["action_low"], dtype=np.float32)
         self.action_high = np.asarray(meta["action_high"], dtype=np.float32)
         self.actor, self.robot = meta["actor"], meta["robot"]
-        self.name = self.actor  # the envs.evaluation.Policy protocol's table label
+        self.name = printable(self.actor, 40)  # the envs.evaluation.Policy protocol's table label (escaped)
         self.source_sha256 = meta["source"]["sha256"]
 
     @property

@@ -164,7 +164,7 @@ def evaluate_file(args) -> int:
                    "dls": evaluate_policy(env, DLSController.for_env(env), args.episodes, seed0=seed0(args))[0]}
     finally:
         env.close()
-    print(f"{policy.name} (policy file) on {spec.name}, step {policy.meta['source'].get('step')}, "
+    print(f"{policy.name} (policy file) on {printable(spec.name)}, step {printable(str(policy.meta['source'].get('step')))}, "
           f"{args.episodes} {args.targets} episodes")
     print(format_table(results))
     return 0

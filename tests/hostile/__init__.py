@@ -33,8 +33,10 @@ CLASSES = {
     9: "study",  # issue 30: grids, study files, Ray settings, the study lock
     10: "generator",  # issue 30: robots.procedural's output folder
     11: "learners",  # issue 30: SHAC windows and divergence, --init-from, arm lists
+    12: "policy files",  # issue 28: exported policies (structprior.policy, evaluate POLICY.onnx, export --out)
+    13: "trajectories",  # issue 27: user trajectory files and family names
 }
-MODULES = ("urdf_cases", "run_cases", "env_cases", "study_cases", "generator_cases", "learner_cases")
+MODULES = ("urdf_cases", "run_cases", "env_cases", "study_cases", "generator_cases", "learner_cases", "policy_cases")
 SECRET = "STRUCTPRIOR-TEST-SECRET-7f3a9c"  # written into files an attack tries to leak
 
 
