@@ -102,7 +102,7 @@ def train_and_test(search, params: dict, seed: int, out: Path, runs: Path, targe
     keep.mkdir(parents=True, exist_ok=True)
     for f in ("config.json", "metrics.jsonl"):
         shutil.copy(run_dir / f, keep / f)
-    atomic_write_text(keep / "test_eval.json", json.dumps(result, indent=1))
+    atomic_write_text(keep / f"{targets}_eval.json", json.dumps(result, indent=1))  # test_eval.json: a report
     return result
 
 
