@@ -81,7 +81,7 @@ def test_twin_is_a_registered_vector_env():
 def test_a_new_observation_field_is_one_entry(monkeypatch):
     """Add a field (the phase t/T) and a variant that uses it, in envs.task only: both simulators,
     the DLS controller, the metrics recorder and all four actors serve it unchanged."""
-    phase = T.FieldDef(lambda n: 1, "1", "episode phase t/T", lambda s, c: T.column(s.t / c.episode_steps, s.p_ee))
+    phase = T.FieldDef(lambda n, c: 1, "1", "episode phase t/T", lambda s, c: T.column(s.t / c.episode_steps, s.p_ee))
     monkeypatch.setitem(T.FIELDS, "phase", phase)
     monkeypatch.setitem(T.VARIANT_FIELDS, "probe", (*T.VARIANT_FIELDS["paper"], "phase"))
     cfg = T.TaskConfig(variant="probe", episode_steps=20, reference_horizon=20)
