@@ -129,3 +129,33 @@ def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> None:
 
 def atomic_write_text(path: str | Path, text: str) -> None:
     atomic_write(path, lambda fh: fh.write(text.encode()))
+
+
+def read_regular_bytes(path: str | Path, what: str, hint: str, limit: int) -> bytes:
+    """Read an input file; missing, a directory, a pipe or device, unreadable or over ``limit``: one clear line.
+
+    The file is opened non-blocking and checked with fstat, so a named pipe or device is refused
+    without ever blocking on it or reading from it. ``hint`` is the fix a missing file's message names.
+    """
+    p = Path(path)
+    try:
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK)
+    except FileNotFoundError:
+        raise StructPriorError(f"{what} not found: {p} ({hint})") from None
+    except IsADirectoryError:
+        raise StructPriorError(f"{p} is a directory, not a {what}; give the path of a file ({hint})") from None
+    except OSError as exc:
+        raise StructPriorError(f"cannot read {p}: {exc.strerror}") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise StructPriorError(f"{p} is a directory, not a {what}; give the path of a file ({hint})")
+        raise StructPriorError(f"{p} is {_kind(st.st_mode)}, not a {what}; give a path to a regular file")
+    with os.fdopen(fd, "rb") as fh:
+        if st.st_size > limit:
+            raise StructPriorError(f"{p} is larger than {limit // 2**20} MiB; refusing to read it as a {what}")
+        try:
+            return fh.read(limit + 1)
+        except OSError as exc:
+            raise StructPriorError(f"cannot read {p}: {exc.strerror}") from None

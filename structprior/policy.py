@@ -23,12 +23,12 @@ import hashlib
 import json
 import math
 import os
-import stat
 from pathlib import Path
 
 import numpy as np
 
 from structprior.errors import StructPriorError, printable
+from structprior.files import read_regular_bytes
 from structprior.layout import ObsLayout
 
 FORMAT = "structprior.policy"
@@ -146,23 +146,9 @@ class Policy:
 
 
 def _read_bytes(p: Path) -> bytes:
-    try:
-        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))  # non-blocking: a FIFO must not hang us
-    except FileNotFoundError:
-        raise StructPriorError(f"no policy file at {p}; make one with `structprior export RUN --out {p.name}`") from None
-    except OSError as exc:
-        raise StructPriorError(f"cannot open policy file {p} ({exc.strerror})") from None
-    st = os.fstat(fd)
-    if not stat.S_ISREG(st.st_mode):
-        os.close(fd)
-        raise StructPriorError(f"{p} is not a regular file; give a policy file made by `structprior export`")
-    with os.fdopen(fd, "rb") as fh:
-        if st.st_size > MAX_BYTES:
-            raise StructPriorError(f"{p} is {st.st_size / 2**20:.0f} MiB; a policy file is at most "
-                                   f"{MAX_BYTES // 2**20} MiB — not a structprior policy")
-        data = fh.read(MAX_BYTES + 1)
+    data = read_regular_bytes(p, "policy file", f"make one with `structprior export RUN --out {p.name}`", MAX_BYTES)
     if len(data) > MAX_BYTES:  # it grew while we read it
-        raise StructPriorError(f"{p} is over {MAX_BYTES // 2**20} MiB; a policy file is at most that — refused")
+        raise StructPriorError(f"{p} is larger than {MAX_BYTES // 2**20} MiB; refusing to read it as a policy file")
     if not data:
         raise StructPriorError(f"{p} is empty (0 bytes), not a policy file; export it again")
     return data

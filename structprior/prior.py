@@ -17,7 +17,7 @@ import numpy as np
 from structprior.chain import ACTUATED_TYPES, Chain
 from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
-from structprior.urdf import read_regular_bytes
+from structprior.files import read_regular_bytes
 
 SCHEMA_VERSION = 1
 SYMMETRY_VALUE = 0.1

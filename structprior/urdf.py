@@ -13,15 +13,13 @@ from __future__ import annotations
 import hashlib
 import io
 import math
-import os
-import stat
 from pathlib import Path
 
 import yourdfpy
 from lxml import etree
 
 from structprior.errors import StructPriorError
-from structprior.files import _kind
+from structprior.files import read_regular_bytes
 
 MAX_URDF_BYTES = 50 * 1024 * 1024
 JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed", "floating", "planar")
@@ -37,36 +35,6 @@ def _safe_parser() -> etree.XMLParser:
     return etree.XMLParser(
         resolve_entities=False, load_dtd=False, no_network=True, huge_tree=False, dtd_validation=False
     )
-
-
-def read_regular_bytes(path: str | Path, what: str, hint: str, limit: int) -> bytes:
-    """Read an input file; missing, a directory, a pipe or device, unreadable or over ``limit``: one clear line.
-
-    The file is opened non-blocking and checked with fstat, so a named pipe or device is refused
-    without ever blocking on it or reading from it. ``hint`` is the fix a missing file's message names.
-    """
-    p = Path(path)
-    try:
-        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK)
-    except FileNotFoundError:
-        raise StructPriorError(f"{what} not found: {p} ({hint})") from None
-    except IsADirectoryError:
-        raise StructPriorError(f"{p} is a directory, not a {what}; give the path of a file ({hint})") from None
-    except OSError as exc:
-        raise StructPriorError(f"cannot read {p}: {exc.strerror}") from None
-    st = os.fstat(fd)
-    if not stat.S_ISREG(st.st_mode):
-        os.close(fd)
-        if stat.S_ISDIR(st.st_mode):
-            raise StructPriorError(f"{p} is a directory, not a {what}; give the path of a file ({hint})")
-        raise StructPriorError(f"{p} is {_kind(st.st_mode)}, not a {what}; give a path to a regular file")
-    with os.fdopen(fd, "rb") as fh:
-        if st.st_size > limit:
-            raise StructPriorError(f"{p} is larger than {limit // 2**20} MiB; refusing to read it as a {what}")
-        try:
-            return fh.read(limit + 1)
-        except OSError as exc:
-            raise StructPriorError(f"cannot read {p}: {exc.strerror}") from None
 
 
 def read_urdf_bytes(path: str | Path) -> bytes:

@@ -194,10 +194,10 @@ def _bad_files(src: Path, tmp: Path) -> dict[str, tuple[Path, str]]:
     fields = _meta(onnx.load(str(src)))["layout"]["fields"]
     wrong_dim = lambda m: _set_meta(m, _meta(m) | {"layout": {"fields": fields[:-1]}})  # noqa: E731
     return {
-        "missing": (tmp / "nothing.onnx", "no policy file"),
-        "directory": (tmp / "dir.onnx", "not a regular file"),
+        "missing": (tmp / "nothing.onnx", "policy file not found"),
+        "directory": (tmp / "dir.onnx", "is a directory, not a policy file"),
         "empty": (tmp / "empty.onnx", "empty"),
-        "oversized": (big, "at most 256 MiB"),
+        "oversized": (big, "larger than 256 MiB"),
         "text": (tmp / "text.onnx", "not an ONNX model"),
         "truncated": (tmp / "cut.onnx", "not an ONNX model"),
         "foreign ONNX": (tmp / "plain.onnx", "without structprior metadata"),
