@@ -284,3 +284,32 @@ def test_inspect_figure_refusals(argv, says, tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and says in err[0], err
     assert not list(tmp_path.iterdir())  # nothing written
+
+
+def _strip_points(batches: list) -> list[int]:
+    """Number of points of every line strip logged to an entity."""
+    out = []
+    for rb in batches:
+        for name in (n for n in rb.schema.names if n.endswith("LineStrips3D:strips")):
+            for row in rb.column(name).to_pylist():
+                out += [len(strip) for strip in row or []]
+    return out
+
+
+def test_inspect_draws_any_trajectory_and_the_preview_points(tmp_path, capsys):
+    """A curved reference is drawn whole (T + 1 points, not the chord to the goal); a policy whose
+    observation previews the path gets the K points ahead at every control step."""
+    out = tmp_path / "eight.rrd"
+    assert sp_main(["inspect", "dls", "--trajectory", "figure8", "--episodes", "1", "--out", str(out)]) == 0
+    assert _strip_points(read_recording(out)["/episodes/episode_0/reference"]) == [201]
+    run = tmp_path / "run"
+    assert train_main(["--robot", "iiwa", "--task", "tracking", "--trajectory", "arc", "--set", "task.preview=2",
+                        "--steps", "200", "--warmup", "100", "--eval-episodes", "1", "--device", "cpu",
+                        "--out", str(run)]) == 0  # fmt: skip
+    out = tmp_path / "gt.rrd"
+    assert sp_main(["inspect", str(run), "--episodes", "1", "--out", str(out)]) == 0
+    ents = read_recording(out)
+    assert _strip_points(ents["/episodes/episode_0/reference"]) == [201]
+    sizes = [len(r) for rb in ents["/episodes/episode_0/preview"] for n in rb.schema.names
+             if n.endswith("Points3D:positions") for r in rb.column(n).to_pylist() if r]  # fmt: skip
+    assert len(sizes) == 201 and set(sizes) == {2}
