@@ -191,8 +191,13 @@ def time_table(out: Path, rows: dict, stats: dict, reps: int) -> list[str]:
 
     times = {}
     for name, v in rows.items():
-        got = [time_to_tracked(out / f"{name}_seed{x['seed']}") for x in v]
+        runs = [out / f"{name}_seed{x['seed']}" for x in v]
+        if not all((r / "metrics.jsonl").is_file() for r in runs):
+            continue  # a learner without its validation curves has no time to report
+        got = [time_to_tracked(r) for r in runs]
         times[name] = (np.array([t for t, _ in got]), sum(ok for _, ok in got))
+    if not times:
+        return []
     lines = [f"Time to {TRACKED_LEVEL:.0%} tracked (validation curve, training seconds; a run that never got "
              "there counts at its budget, so those IQMs are lower bounds):", "",
              "| learner | reached | time s, IQM [95 % CI] | ratio to the fastest [95 % CI] |", "|---|---|---|---|"]
