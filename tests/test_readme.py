@@ -8,7 +8,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-BLOCKS = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
+# the README's examples and the deployment guide's (docs/deploy.md), each run as written
+BLOCKS = [b for doc in ("README.md", "docs/deploy.md")
+          for b in re.findall(r"```python\n(.*?)```", (ROOT / doc).read_text(), flags=re.S)]
 
 
 @pytest.mark.parametrize("i", range(len(BLOCKS)))

@@ -20,6 +20,23 @@ from hostile.run_cases import run_copy
 CLASS_POLICY, CLASS_TRAJECTORY = 12, 13
 
 
+def fifo(path: Path) -> Path:
+    """A named pipe: opening it must not block waiting for a writer."""
+    os.mkfifo(path)
+    return path
+
+
+def dev_zero(path: Path) -> Path:
+    path.symlink_to("/dev/zero")
+    return path
+
+
+def sparse_1_gib(path: Path) -> Path:
+    with path.open("wb") as fh:
+        fh.truncate(2**30)
+    return path
+
+
 @functools.cache
 def exported() -> Path:
     """One policy file of the run template (mlp, iiwa), exported once."""
@@ -78,22 +95,17 @@ def policy_truncated(tmp: Path) -> Result:
 
 @case(CLASS_POLICY, isolate=True)
 def policy_fifo(tmp: Path) -> Result:
-    """A named pipe: opening must not block waiting for a writer."""
-    os.mkfifo(tmp / "p.onnx")
-    return evaluate(tmp / "p.onnx")
+    return evaluate(fifo(tmp / "p.onnx"))
 
 
 @case(CLASS_POLICY, isolate=True)
 def policy_link_to_dev_zero(tmp: Path) -> Result:
-    (tmp / "p.onnx").symlink_to("/dev/zero")
-    return evaluate(tmp / "p.onnx")
+    return evaluate(dev_zero(tmp / "p.onnx"))
 
 
 @case(CLASS_POLICY)
 def policy_sparse_1_gib(tmp: Path) -> Result:
-    with (tmp / "p.onnx").open("wb") as fh:
-        fh.truncate(2**30)
-    return evaluate(tmp / "p.onnx")
+    return evaluate(sparse_1_gib(tmp / "p.onnx"))
 
 
 @case(CLASS_POLICY)
@@ -150,21 +162,17 @@ def dls(trajectory) -> Result:
 
 @case(CLASS_TRAJECTORY, isolate=True)
 def trajectory_fifo(tmp: Path) -> Result:
-    os.mkfifo(tmp / "p.csv")
-    return dls(tmp / "p.csv")
+    return dls(fifo(tmp / "p.csv"))
 
 
 @case(CLASS_TRAJECTORY, isolate=True)
 def trajectory_link_to_dev_zero(tmp: Path) -> Result:
-    (tmp / "p.csv").symlink_to("/dev/zero")
-    return dls(tmp / "p.csv")
+    return dls(dev_zero(tmp / "p.csv"))
 
 
 @case(CLASS_TRAJECTORY)
 def trajectory_sparse_1_gib(tmp: Path) -> Result:
-    with (tmp / "p.csv").open("wb") as fh:
-        fh.truncate(2**30)
-    return dls(tmp / "p.csv")
+    return dls(sparse_1_gib(tmp / "p.csv"))
 
 
 @case(CLASS_TRAJECTORY)
