@@ -194,7 +194,8 @@ def _string_pairs(raw: bytes):
         yield number, field[j:].decode("utf-8", "replace")
 
 
-def _check_meta(meta: dict, data: bytes, p: Path) -> None:
+def _check_meta(meta: dict, data: bytes, p: Path) -> int:
+    """Check the metadata's fields and the model digest; the observation size it states."""
     try:
         layout = ObsLayout.from_dict(meta["layout"])
         names, low, high = meta["joint_names"], meta["action_low"], meta["action_high"]
@@ -212,7 +213,7 @@ def _check_meta(meta: dict, data: bytes, p: Path) -> None:
     if meta["model_sha256"] != model_digest(data):
         raise StructPriorError(f"{p} was changed after export: its model does not match its sha256 digest; "
                                "export it again from the checkpoint")
-    meta["_obs_dim"] = layout.dim
+    return layout.dim
 
 
 def _session(data: bytes, p: Path, threads: int):
@@ -233,9 +234,9 @@ def load(path: str | os.PathLike, threads: int = 1) -> Policy:
     p = Path(path)
     data = _read_bytes(p)
     meta = _metadata(data, p)
-    _check_meta(meta, data, p)
+    d = _check_meta(meta, data, p)
     session = _session(data, p, threads)
-    d, n = meta.pop("_obs_dim"), len(meta["joint_names"])
+    n = len(meta["joint_names"])
     ins, outs = session.get_inputs(), session.get_outputs()
     shapes_ok = (len(ins) == 1 and ins[0].name == INPUT and ins[0].shape[-1] == d
                  and any(o.name == OUTPUT and o.shape[-1] == n for o in outs))  # fmt: skip
