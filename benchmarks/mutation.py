@@ -37,7 +37,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 MODULES = [
     "structprior/prior.py",  # §2 the prior's matrices
-    "envs/task.py",  # §6 reference, reward, episode end, observation
+    "envs/task.py",  # §6 reference, observation
+    "envs/reward.py",  # §6 reward, episode end
+    "envs/targets.py",  # §6 target sampling
     "envs/metrics.py",  # §7 metrics
     "envs/kinematic_env.py",  # §6 the differentiable twin
     "agents/td3.py",  # §5 TD3

@@ -13,7 +13,7 @@ a timed line is Markov), and its reward pays time-aligned tracking and action co
 
 To add an observation field: one :data:`FIELDS` entry (size, unit, meaning, how to compute it from
 a :class:`Snapshot`) and its name in :data:`VARIANT_FIELDS`. To add a reward term: one line in
-:func:`reward_terms` and its weight in :class:`TaskConfig`.
+:data:`envs.reward.REWARD_TERMS` and its weight in :class:`TaskConfig`.
 """
 
 from __future__ import annotations
@@ -30,7 +30,10 @@ import torch
 from structprior.errors import StructPriorError, printable
 from structprior.layout import ObsField, ObsLayout
 
-TARGET_BATCH = 256  # FK samples per target-sampling round
+# reward, episode end and targets live in their own modules; re-exported here, the task's one namespace
+from envs.reward import REWARD_TERMS, StepView, _norm, _xp, episode_end, reward  # noqa: F401
+from envs.targets import TARGET_BATCH, _fmt, sample_targets, target_ok  # noqa: F401
+
 
 
 def rule(default, kind: str, low: float = -math.inf, high: float = math.inf):
@@ -335,21 +338,7 @@ def observe(cfg: TaskConfig, snap: Snapshot):
     return np.concatenate(parts).astype(np.float32)
 
 
-# --- reference, reward, episode end --------------------------------------------------------------
-def _xp(x):
-    """The math namespace of ``x``: torch for tensors, ``math`` for one arm's scalars (numpy's
-    scalar ufuncs cost ~1 µs each, which the PyBullet env would pay every step), else numpy."""
-    if isinstance(x, torch.Tensor):
-        return torch
-    return math if np.ndim(x) == 0 else np
-
-
-def _norm(x):
-    if isinstance(x, np.ndarray) and x.ndim == 1:  # one arm: a dot product, not a reduction kernel
-        return math.sqrt(float(x.dot(x)))
-    return _xp(x).sqrt((x * x).sum(-1))
-
-
+# --- reference -----------------------------------------------------------------------------------
 def reference_point(p0, goal, t, horizon: int):
     """p_ref(t) = p_0 + min(t/T, 1)(g − p_0). ``t``: int, or a float tensor (E, 1) for E arms."""
     if isinstance(t, torch.Tensor) or np.ndim(t) > 0:
@@ -357,83 +346,3 @@ def reference_point(p0, goal, t, horizon: int):
     else:  # one arm, an int step: plain floats (numpy's scalar clip costs microseconds per step)
         frac = min(max(t / horizon, 0.0), 1.0)
     return p0 + frac * (goal - p0)
-
-
-class StepView(NamedTuple):
-    """What the reward terms read, per arm: positions (m), tracking error e and goal distance d (m),
-    the applied action and the previous one (rad/s)."""
-
-    p_ee: Any
-    p_ref: Any
-    goal: Any
-    d: Any
-    e: Any
-    a: Any
-    a_prev: Any
-    a_max: float
-
-
-def _smoothness(x: StepView):
-    da = x.a - x.a_prev
-    return -(da * da).mean(-1) / x.a_max**2
-
-
-# name → (weight field of TaskConfig, term); a term is computed only when its weight is non-zero
-REWARD_TERMS: dict[str, tuple[str, Callable[[StepView, TaskConfig], Any]]] = {
-    "r_goal": ("w_goal", lambda x, c: -_xp(x.d).tanh(x.d) + _xp(x.d).exp(-c.goal_exp_scale * x.d)),
-    "r_track": ("w_track", lambda x, c: _xp(x.e).exp(-c.track_exp_scale * x.e)),
-    "r_track_lin": ("w_track_lin", lambda x, c: -x.e / c.track_lin_scale),
-    "r_success": ("w_success", lambda x, c: (x.d < c.success_threshold) * 1.0),
-    "r_smooth": ("w_smooth", lambda x, c: _smoothness(x)),
-}
-
-
-def reward(cfg: TaskConfig, p_ee, p_ref, goal, a=None, a_prev=None, a_max: float = 1.0) -> tuple[Any, dict]:
-    """r = Σ_k w_k r_k over :data:`REWARD_TERMS` (method §6), per arm, and its terms (+ ``distance``)."""
-    x = StepView(p_ee, p_ref, goal, _norm(p_ee - goal), _norm(p_ee - p_ref), a, a_prev, a_max)
-    parts, r = {"distance": x.d}, 0.0
-    for name, (weight, term) in REWARD_TERMS.items():
-        w = getattr(cfg, weight)
-        if w:
-            parts[name] = term(x, cfg)
-            r = r + w * parts[name]
-    return r, parts
-
-
-def episode_end(cfg: TaskConfig, distance, t) -> tuple[Any, Any, Any]:
-    """(success, terminated, truncated) after step t."""
-    success = distance < cfg.success_threshold
-    terminated = success & cfg.terminate_on_success
-    truncated = (t >= cfg.episode_steps) & ~terminated
-    return success, terminated, truncated
-
-
-# --- targets -----------------------------------------------------------------------------------
-def target_ok(cfg: TaskConfig, p, box_low, box_high, home_ee):
-    """A target is inside the box and at least ``min_target_distance`` from home (no trivial episode)."""
-    in_box = (p >= box_low).all(-1) & (p <= box_high).all(-1)
-    return in_box & (_norm(p - home_ee) >= cfg.min_target_distance)
-
-
-def sample_targets(
-    cfg: TaskConfig, k: int, draw: Callable[[int], Any], fk: Callable[[Any], Any], box_low, box_high, home_ee
-):
-    """k reachable targets: FK of uniform in-limits configurations (``draw(m)`` → (m, N)) that pass
-    :func:`target_ok`, in draw order. Reachable by construction; a box that no sample lands in is
-    reported instead of looping forever."""
-    found, have = [], 0
-    for _ in range(math.ceil(cfg.max_target_tries / TARGET_BATCH)):
-        p = fk(draw(max(4 * (k - have), TARGET_BATCH)))
-        p = p[target_ok(cfg, p, box_low, box_high, home_ee)][: k - have]
-        found.append(p)
-        have += len(p)
-        if have == k:
-            return torch.cat(found) if isinstance(p, torch.Tensor) else np.concatenate(found)
-    raise ValueError(
-        f"target box {_fmt(box_low)}–{_fmt(box_high)} is unreachable: none of {cfg.max_target_tries} in-limits "
-        f"configurations lands inside it ≥ {cfg.min_target_distance} m from home; choose a box in the workspace"
-    )
-
-
-def _fmt(v) -> str:
-    return "(" + ", ".join(f"{float(x):.3g}" for x in v) + ")"
