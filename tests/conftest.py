@@ -1,10 +1,32 @@
-"""Shared test helpers: small synthetic URDFs written to tmp paths."""
+"""Shared test helpers: small synthetic URDFs written to tmp paths; the ``slow`` mark of the long suite."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import pytest
+
+SLOW_LIST = Path(__file__).parent / "slow_tests.txt"
+
+
+def slow_ids() -> list[str]:
+    """The node ids of tests/slow_tests.txt (text after '#' is a comment)."""
+    rows = (ln.split("#")[0].strip() for ln in SLOW_LIST.read_text().splitlines())
+    return [r for r in rows if r]
+
+
+@pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects by mark
+def pytest_collection_modifyitems(config, items):
+    slow = set(slow_ids())
+    for item in items:
+        if item.nodeid in slow:
+            item.add_marker(pytest.mark.slow)
+    if config.option.keyword or any("::" in a for a in config.args):
+        return  # a selection of tests: the list's other entries are simply not collected
+    files = {item.nodeid.split("::")[0] for item in items}
+    stale = sorted(n for n in slow - {item.nodeid for item in items} if n.split("::")[0] in files)
+    if stale:  # a renamed or removed test must leave the list too, or it would run in the fast suite unseen
+        raise pytest.UsageError(f"tests/slow_tests.txt names {stale[0]}, which is no collected test; fix the list")
 
 
 def urdf_text(joints: list[tuple[str, str, str, str, str]], links: list[str] | None = None, name: str = "t") -> str:
