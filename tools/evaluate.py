@@ -18,8 +18,8 @@ from agents import AGNOSTIC_ACTORS, ActorPolicy, UniversalPolicy, make_actor
 from agents.checkpoint import first_line, load_checkpoint, resolve_checkpoint
 from envs import TrackingEnv
 from envs.dls import DLSController
-from envs.task import TaskConfig
 from envs.evaluation import STABILITY_LEVELS, TARGET_SETS, evaluate_policy, format_table, stability_study
+from envs.task import TaskConfig
 from structprior.errors import StructPriorError, printable
 from structprior.files import atomic_write_text
 from structprior.layout import ObsLayout
@@ -29,6 +29,7 @@ from structprior.universal import MAX_JOINTS, RobotTable
 from tools.common import (log_test_use, resolve_robots, run_cli, set_threads, spec_chain_and_prior, test_arms_in,
                           with_trajectory)
 from tools.config import RunConfig
+from tools.pretrained import resolve_run
 
 
 def load_policy(path: str) -> tuple[ActorPolicy, RunConfig, dict]:
@@ -65,7 +66,8 @@ def evaluate_dls(args) -> int:
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="evaluate", description=__doc__.split("\n")[0])
-    p.add_argument("run", metavar="RUN_DIR_OR_CHECKPOINT", help="or 'dls' for the reference controller alone")
+    p.add_argument("run", metavar="RUN_DIR_OR_CHECKPOINT", help="or 'dls' for the reference controller alone, or "
+                   "'pretrained' for the robot-agnostic GT that ships with structprior (tools/pretrained.py)")
     p.add_argument("--robot", help="robot name or URDF for 'dls' (default iiwa); a run evaluates on its own robot, "
                    "a ugt run also on any other arm (comma-separated)")  # fmt: skip
     p.add_argument("--ee", metavar="LINK", help="end-effector link of the --robot URDF(s) of a ugt run's zero-shot "
@@ -98,6 +100,7 @@ def _main(argv: list[str] | None = None) -> int:
         log_test_use(["evaluate", *(sys.argv[1:] if argv is None else argv)], targets=args.targets, test_arms=arms)
     if args.run == "dls":
         return evaluate_dls(args)
+    args.run = resolve_run(args.run)
     if args.run.endswith(".onnx"):
         return evaluate_file(args)
     path = resolve_checkpoint(args.run).parent / "evaluation.json"  # a policy file writes nothing

@@ -20,6 +20,7 @@ from structprior.torch_kinematics import TorchArm
 from structprior.universal import RobotTable
 from tools.common import probe_folder, resolve_robots, spec_chain_and_prior
 from tools.evaluate import load_policy
+from tools.pretrained import resolve_run
 
 PARITY_SAMPLES = 1000
 
@@ -92,6 +93,7 @@ def cmd_export(args) -> int:
     out = Path(args.out)
     if out.suffix not in EXPORTERS:
         raise StructPriorError(f"--out {printable(str(out))}: name a .onnx (onnxruntime) or .pt2 (torch.export) file")
+    args.run = resolve_run(args.run)
     ckpt = resolve_checkpoint(args.run)
     check_output_path(out, inputs=[ckpt], flag="--out")
     probe_folder(out, "--out")

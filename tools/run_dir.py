@@ -19,6 +19,7 @@ from envs.task import observation_layout
 from structprior.errors import StructPriorError
 from structprior.files import make_folder
 from tools.config import PRESETS, RunConfig
+from tools.pretrained import resolve_run
 
 # what `train` writes into a run directory (one holding only these may be reused: claim_new_run)
 RUN_FILES = ("config.json", "prior.json", "reference.json", "metrics.jsonl", "episodes.jsonl", "evaluation.json")
@@ -100,6 +101,7 @@ def read_run_config(run_dir: Path) -> RunConfig:
 def init_source(args) -> tuple[RunConfig, dict]:
     """(config, checkpoint) of the run ``--init-from`` names, both checked; its actor and robot
     become this run's unless --actor/--robot are given."""
+    args.init_from = resolve_run(args.init_from)
     src = Path(args.init_from)
     if src.name == CHECKPOINT_NAME and src.is_file() and not src.is_symlink():  # RUN/checkpoint.pt: the run
         src = src.parent
@@ -140,6 +142,8 @@ def check_init_source(src: str, src_cfg: RunConfig, ck: dict, cfg: RunConfig) ->
     # SHAC from SHAC also starts the value critic there: a fresh V(s) bootstraps every window's
     # actor gradient with noise until it is fitted, and the fine-tune's first windows undo what the
     # actor knew (UR3 from the 15-arm policy fell from 0.8 to 0.0 success before it recovered)
-    if cfg.algo == src_cfg.algo == "shac" and cfg.shac.critic_hidden == src_cfg.shac.critic_hidden:
+    # (a source that ships its actor alone, like the pretrained policy, starts the actor only)
+    has_critic = "critic" in ck["agent"]
+    if has_critic and cfg.algo == src_cfg.algo == "shac" and cfg.shac.critic_hidden == src_cfg.shac.critic_hidden:
         record["critic"] = True
     return record

@@ -310,7 +310,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint (with --steps: a new total)"
     )
-    p.add_argument("--init-from", metavar="RUN", help="start the actor from RUN's checkpoint (same actor and robot)")
+    p.add_argument("--init-from", metavar="RUN", help="start the actor from RUN's checkpoint (same actor and robot); "
+                   "'pretrained': the robot-agnostic GT that ships with structprior, on any --robot")
     p.add_argument("--minutes", type=float, help="end this session after M training minutes, with a checkpoint")
     p.add_argument(
         "--threads", type=int, help="torch CPU threads (default: 1 on machines with ≤ 2 cores, else torch's default)"

@@ -1,0 +1,116 @@
+"""One robot-agnostic GT zero-shot under issue 26's rules: policies trained by recipe C
+(benchmarks/procedural_recipe.sh: iiwa, Panda, UR5 and 12 generated arms, SHAC's no-value recipe,
+400k steps), each evaluated on its training arms and the validation arms (validation targets), then
+once on the test arms (test targets, each use logged in results/test_log.jsonl); 20 episodes per arm,
+DLS beside, the strict ``tracked`` criterion beside the paper's success.
+
+    bash benchmarks/procedural_recipe.sh C 11 11          # one policy per (arm seed, training seed)
+    .venv/bin/python benchmarks/agnostic_report.py runs/procedural/recipe_C_a11_s11/multi ... \\
+        --out results/agnostic_zero_shot --record
+    .venv/bin/python benchmarks/agnostic_report.py --out results/agnostic_zero_shot --aggregate-only --record
+
+Per policy, ``OUT/NAME/`` keeps the run's config.json and the two evaluation.json files
+(validation.json, test.json); checkpoints stay under runs/. The table is rebuilt from those files
+alone (tests/test_headlines.py checks the RESULTS.md block against them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import robots  # noqa: E402
+from structprior.errors import StructPriorError  # noqa: E402
+from tools.common import run_cli  # noqa: E402
+
+NAME = "agnostic_zero_shot"
+EPISODES = 20
+SEEN = ("iiwa", "panda", "ur5")  # the registered training arms recipe C trains on
+PASSES = {"validation": (*SEEN, *robots.VALIDATION_ARMS), "test": robots.TEST_ARMS}
+TRACKED_ARM = 0.9  # an arm counts as tracked when ≥ 90 % of its episodes are (strict criterion)
+
+
+def evaluate_run(run: Path, out: Path, episodes: int) -> None:
+    """Both passes of one policy; their evaluation.json files copied to ``out/<run's parent>/``."""
+    dest = out / run.parent.name
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(run / "config.json", dest / "config.json")
+    for targets, arms in PASSES.items():
+        cmd = [sys.executable, "-m", "tools.evaluate", str(run), "--episodes", str(episodes), "--targets", targets,
+               "--robot", ",".join(arms)]  # fmt: skip
+        subprocess.run(cmd, cwd=ROOT, check=True)
+        shutil.copyfile(run / "evaluation.json", dest / f"{targets}.json")
+
+
+def _cell(m: dict) -> str:
+    return f"{m['tracked']['mean']:.2f} / {1000 * m['rmse']['mean']:.0f} / {1000 * m['max_deviation']['mean']:.0f}"
+
+
+def table(out: Path) -> str:
+    """Per arm: tracked / RMSE mm / max deviation mm of each policy and of DLS; tallies per set."""
+    runs = sorted(p for p in out.iterdir() if (p / "test.json").is_file())
+    if not runs:
+        raise StructPriorError(f"{out} holds no policy's test.json; run this script on trained runs first")
+    docs = {r.name: {t: json.loads((r / f"{t}.json").read_text()) for t in PASSES} for r in runs}
+    head = ["arm", "set", "joints", *(f"{n}" for n in docs), "DLS"]
+    lines = [f"**Zero-shot, {EPISODES} episodes per arm: tracked / RMSE mm / max deviation mm**", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]  # fmt: skip
+    tally = {t: {n: [] for n in [*docs, "DLS"]} for t in PASSES}
+    for targets, arms in PASSES.items():
+        for arm in arms:
+            first = docs[runs[0].name][targets]["robots"][arm]
+            cells = [_cell(docs[n][targets]["robots"][arm]["metrics"]["ugt"]) for n in docs]
+            cells.append(_cell(first["metrics"]["dls"]))
+            kind = "train" if arm in SEEN else targets
+            lines.append(f"| {arm} | {kind} | {first['joints']} | " + " | ".join(cells) + " |")
+            if arm in SEEN:
+                continue
+            for n in docs:
+                tally[targets][n].append(docs[n][targets]["robots"][arm]["metrics"]["ugt"])
+            tally[targets]["DLS"].append(first["metrics"]["dls"])
+    for targets in PASSES:
+        rows = tally[targets]
+        cnt = [f"{sum(m['tracked']['mean'] >= TRACKED_ARM for m in v)} of {len(v)}" for v in rows.values()]
+        med = [f"{1000 * float(np.median([m['rmse']['mean'] for m in v])):.0f} mm" for v in rows.values()]
+        lines.append(f"| {targets} arms tracked (≥ {TRACKED_ARM:.0%} of episodes) | | | " + " | ".join(cnt) + " |")
+        lines.append(f"| {targets} arms, median RMSE | | | " + " | ".join(med) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="agnostic_report", description=__doc__.split("\n\n")[0])
+    ap.add_argument("runs", nargs="*", type=Path, help="run directories of recipe-C policies (…/multi)")
+    ap.add_argument("--out", type=Path, default=ROOT / "results" / NAME)
+    ap.add_argument("--episodes", type=int, default=EPISODES)
+    ap.add_argument("--aggregate-only", action="store_true", help="rebuild the table from OUT alone")
+    ap.add_argument("--record", action="store_true", help=f"write the table into RESULTS.md's block {NAME}")
+    args = ap.parse_args(argv)
+    if not args.aggregate_only:
+        if not args.runs:
+            raise StructPriorError("give the run directories to evaluate, or --aggregate-only")
+        for run in args.runs:
+            evaluate_run(run.resolve(), args.out, args.episodes)
+    text = table(args.out)
+    print(text)
+    (args.out / "table.md").write_text(text)
+    if args.record:
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+        from results import record
+
+        record(NAME, text.rstrip("\n"), command=f"benchmarks/agnostic_report.py; raw files: results/{NAME}/")
+    return 0
+
+
+main = run_cli(_main, "agnostic_report")
+
+if __name__ == "__main__":
+    sys.exit(main())
