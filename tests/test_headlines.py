@@ -99,3 +99,22 @@ def test_the_tuned_block_is_its_files(name):
         assert got["reached"] == sum(any(json.loads(x).get("tracked", 0) >= 0.9 for x in
                                          (out / f"{learner}_seed{e['seed']}" / "metrics.jsonl").read_text().splitlines())
                                      for e in mine)  # fmt: skip
+
+
+AGNOSTIC = ROOT / "results" / "agnostic_zero_shot"
+
+
+def test_the_zero_shot_block_is_its_files():
+    """benchmarks/agnostic_report.py's block: the table rebuilt from the committed evaluation files, each policy
+    evaluated on the validation arms with validation targets and on the test arms with test targets."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from agnostic_report import PASSES, table
+
+    assert block(AGNOSTIC.name) == (AGNOSTIC / "table.md").read_text().rstrip("\n") == table(AGNOSTIC).rstrip("\n")
+    for run in sorted(p for p in AGNOSTIC.iterdir() if p.is_dir()):
+        for targets, arms in PASSES.items():
+            doc = json.loads((run / f"{targets}.json").read_text())
+            assert doc["targets"] == targets and set(doc["robots"]) == set(arms), (run.name, targets)
+            assert all(r["seen"] == (a in doc["trained_on"]) for a, r in doc["robots"].items())
