@@ -30,7 +30,7 @@ from tools.common import run_cli
 
 NAME = "pretrained"  # the word evaluate, train --init-from and export take in place of a run directory
 FILE = Path(robots.__file__).resolve().parent / "pretrained" / "ugt.pt"
-KEEP = ("prior", "layout", "a_max", "config", "step")  # of a run's checkpoint: what an actor needs
+KEEP = ("prior", "layout", "a_max", "step")  # of a run's checkpoint: what an actor needs besides its config
 
 
 def cache_root() -> Path:
