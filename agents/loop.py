@@ -4,7 +4,9 @@ length, held-out evaluations, logs, checkpoints, exact resume, a time limit and 
 Per iteration the learner collects and learns (TD3: one vector step and its updates; SHAC: one
 window) and says how many transitions it took; ``step`` counts them. Then:
 
-1. evaluate when ``step`` crosses a multiple of ``eval_every`` (and at the end);
+1. evaluate when ``step`` crosses a multiple of ``eval_every`` (and at the end) — or, when
+   ``eval_every_s`` > 0, when the training seconds (``train_s``) cross a multiple of it, so that
+   learners of different step rates are compared at the same interval of training time;
 2. when the learner can be saved (:meth:`Learner.checkpointable`) and a checkpoint is due — every
    ``checkpoint_every`` transitions, at the end, on a stop request or past the time limit — save.
 
@@ -25,7 +27,7 @@ same without evaluations and the reference controller; ``time_limit_s`` stops a 
 checkpoint, once its training seconds pass it.
 
 ``cfg`` is the run's configuration (``tools.config.RunConfig``): the loop reads ``total_steps``,
-``eval_every``, ``checkpoint_every``, ``actor``, ``robot`` and ``to_dict()`` from it.
+``eval_every``, ``eval_every_s`` (0 when absent), ``checkpoint_every``, ``actor``, ``robot`` and ``to_dict()`` from it.
 """
 
 from __future__ import annotations
@@ -78,6 +80,7 @@ class TrainingLoop:
         self.eval_s = 0.0  # of all sessions: evaluations and the reference controller
         self.eval_s_session = 0.0
         self.time_limit_s: float | None = None  # training seconds of this session (train --minutes)
+        self.next_eval_s: float | None = None  # train_s of the next evaluation (eval_every_s); set on first use
         self.bar = None
 
     @property
@@ -244,7 +247,7 @@ class TrainingLoop:
                 before = self.step
                 self.iteration()
                 # the evaluation at the total comes with the last checkpoint, below
-                if self.step // cfg.eval_every > before // cfg.eval_every and self.step < total:
+                if self.evaluation_due(before) and self.step < total:
                     self.evaluate()
                     self.bar.set_postfix(self.last_eval, refresh=False)
                 self.bar.update(min(self.step, total) - min(before, total))
@@ -256,6 +259,20 @@ class TrainingLoop:
                     next_ckpt = (self.step // cfg.checkpoint_every + 1) * cfg.checkpoint_every
                     if self.step >= total or self.stop_requested:
                         return
+
+    def evaluation_due(self, before: int) -> bool:
+        """Whether the iteration that took ``step`` from ``before`` crossed an evaluation: a multiple of
+        ``eval_every`` transitions, or of ``eval_every_s`` training seconds when that is set. Only the
+        schedule depends on the clock: an evaluation touches no state the training reads."""
+        every_s = getattr(self.cfg, "eval_every_s", 0.0)
+        if every_s <= 0:
+            return self.step // self.cfg.eval_every > before // self.cfg.eval_every
+        if self.next_eval_s is None:  # the first crossing after this session's start (or resume)
+            self.next_eval_s = (self.train_s() // every_s + 1) * every_s
+        if self.train_s() < self.next_eval_s:
+            return False
+        self.next_eval_s = (self.train_s() // every_s + 1) * every_s
+        return True
 
     def progress_line(self, before: int) -> None:
         """Without a terminal (a log file, a study worker) the bar is off: one stdout line per 10 %,

@@ -7,7 +7,9 @@ evaluated once on the test targets; IQM and 95 % stratified-bootstrap CIs (rliab
     .venv/bin/python benchmarks/tuned_report.py --out results/tuned_iiwa_tracking --aggregate-only
 
 Every learner gets the same interval of training time (the search's ``minutes``; evaluations not
-counted), so the comparison is at equal training time, as the tuning was. The seeds must be fresh:
+counted), so the comparison is at equal training time, as the tuning was; ``--eval-every-s S`` also
+evaluates every learner on the same clock (every S training seconds, whatever its step rate), so
+curves and "time to 90 % tracked" compare at the same resolution. The seeds must be fresh:
 none of them may be a search's own training seed. Per trial, ``OUT/NAME_seedS/`` keeps config.json,
 the validation curve (metrics.jsonl) and test_eval.json (the policy's and DLS's episodes on the test
 targets); checkpoints stay under ``runs/tuned/``. Each test-target use is logged in results/test_log.jsonl.
@@ -75,7 +77,7 @@ def train_and_test(search, params: dict, seed: int, out: Path, runs: Path, targe
         atomic_write_text(run_dir / "config.json", json.dumps({"search": dataclasses.asdict(search), "params": params,
                                                               "seed": seed}, indent=1))
         model = train_sb3(search.algo, search.set | params, search.robot, search.task, seed, search.minutes,
-                          search.eval_every, search.eval_episodes, run_dir)
+                          search.eval_every, search.eval_episodes, run_dir, eval_every_s=search.eval_every_s)
         policy, step, spec, task = SB3Policy(model), int(model.num_timesteps), robots.resolve(search.robot), TASKS[search.task]
     else:
         cfg = dataclasses.replace(search, seed=seed).config(params)
@@ -228,6 +230,8 @@ def _main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[100, 101, 102, 103, 104])
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "tuned", help="checkpoints (not committed)")
+    p.add_argument("--eval-every-s", type=float, default=None, metavar="S",
+                   help="evaluate every learner every S training seconds (default: each search's own schedule)")
     p.add_argument("--aggregate-only", action="store_true")
     p.add_argument("--record", action="store_true", help="write the table into RESULTS.md")
     args = p.parse_args(argv)
@@ -236,6 +240,8 @@ def _main(argv: list[str] | None = None) -> int:
             raise StructPriorError("name at least one TUNE.json (or --aggregate-only)")
         for path in args.tunes:
             search, params = load_search(path)
+            if args.eval_every_s is not None:  # the same interval of training time for every learner (issue 26)
+                search = dataclasses.replace(search, eval_every_s=args.eval_every_s).checked()
             if search.seed in args.seeds:
                 raise StructPriorError(f"seed {search.seed} trained {path}'s search: report on fresh seeds")
             (args.out / "searches").mkdir(parents=True, exist_ok=True)

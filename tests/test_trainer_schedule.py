@@ -6,6 +6,7 @@ bookkeeping, and that a run stopped at a checkpoint and resumed repeats the unin
 
 from __future__ import annotations
 
+import json
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -144,6 +145,41 @@ def test_schedule(tmp_path):
     assert read_steps(tmp_path / "metrics.jsonl") == [100, 200] and len(evals) == 2
     assert read_steps(tmp_path / "episodes.jsonl") == [40, 80, 120, 160, 200]
     assert trainer.episode == 20
+
+
+def test_evaluations_every_interval_of_training_time(tmp_path, monkeypatch):
+    # a clock of 0.1 s per transition, and 5 s per evaluation that train_s must not count: with
+    # eval_every_s = 6 the held-out evaluations fall at 6, 12 and 18 training seconds (steps 60, 120,
+    # 180; transitions come 4 at a time) and at the end, whatever eval_every says
+    import types
+
+    import agents.loop
+
+    trainer, _, agent, evals = make(tmp_path, eval_every_s=6.0)
+    spent = {"eval": 0.0}
+    monkeypatch.setattr(agents.loop, "time", types.SimpleNamespace(perf_counter=lambda: spent["eval"] + trainer.step * 0.1))
+    trainer.t_start = 0.0  # the session starts at the fake clock's zero
+    inner = trainer.evaluate_fn
+
+    def slow_evaluate(policy):
+        spent["eval"] += 5.0
+        return inner(policy)
+
+    trainer.evaluate_fn = slow_evaluate
+    trainer.train()
+    rows = [json.loads(ln) for ln in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [60, 120, 180, 200] and len(evals) == 4
+    assert [round(r["train_s"], 6) for r in rows] == [6.0, 12.0, 18.0, 20.0]
+    assert [round(r["wall_s"] - r["train_s"], 6) for r in rows] == [5.0, 10.0, 15.0, 20.0]
+    (tmp_path / "steps").mkdir()
+    by_steps, _, agent_steps, _ = make(tmp_path / "steps")  # eval_every = 100: the training itself is the same
+    by_steps.train()
+    assert agent_steps.updates == agent.updates and torch.equal(agent_steps.w, agent.w)
+
+
+def test_eval_every_s_is_checked():
+    with pytest.raises(StructPriorError, match="eval_every_s"):
+        preset("quick", eval_every_s=-1.0)
 
 
 def test_critic_warmup_holds_the_actor_for_its_steps(tmp_path):

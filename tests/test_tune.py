@@ -36,6 +36,9 @@ def write(tmp_path, text: str):
     ('name = "x"\n[space]\n"td3.tau" = { uniform = [0.001, 2.0] }', "td3.tau must be"),  # the high end, before Ray
     ('name = "x"\n[space]\n"td3.batch_size" = { choice = [128, 0] }', "td3.batch_size must be"),
     ('name = "x"\nrobot = "baxter_left"\n[space]\n"td3.tau" = { uniform = [0.001, 0.01] }', "test arm"),
+    ('name = "x"\neval_every_s = -1\n[space]\n"td3.tau" = { uniform = [0.001, 0.01] }', "eval_every_s must be"),
+    ('name = "x"\neval_every_s = 500\n[space]\n"td3.tau" = { uniform = [0.001, 0.01] }', "up to the budget"),
+    ('name = "x"\neval_every_s = "often"\n[space]\n"td3.tau" = { uniform = [0.001, 0.01] }', "eval_every_s must be"),
 ])  # fmt: skip
 def test_a_bad_search_file_is_one_line(tmp_path, capsys, text, says):
     assert says in one_line_error(capsys, tune_main, [str(write(tmp_path, text)), "--out", str(tmp_path / "o")])
@@ -102,6 +105,18 @@ def test_sb3_learns_on_our_task_against_our_clock(tmp_path):
     assert rows[-1]["train_s"] >= 3.0 and rows[-1]["step"] == model.num_timesteps > 100  # the budget, 3 s
     assert (tmp_path / "model.zip").is_file()
     assert SB3Policy(model).act(np.zeros(model.observation_space.shape, np.float32)).shape == model.action_space.shape
+
+
+def test_sb3_evaluates_on_the_seconds_clock(tmp_path):
+    """eval_every_s = 1: an evaluation as each whole training second passes (evaluations not counted), none by
+    steps (eval_every is out of reach), the last at the 3 s budget — the schedule our loop keeps (issue 26)."""
+    from tools.sb3_learner import train_sb3
+
+    train_sb3("sb3_td3", {"sb3.learning_starts": 50, "sb3.batch_size": 32}, "iiwa", "tracking", 0, 0.05, 10**9, 1,
+              tmp_path, eval_every_s=1.0)
+    rows = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [int(r["train_s"]) for r in rows] == [1, 2, 3]
+    assert all(r["train_s"] - int(r["train_s"]) < 0.5 for r in rows)  # each soon after its second, not late
 
 
 def test_a_real_sb3_search(tmp_path):

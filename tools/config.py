@@ -86,6 +86,9 @@ class RunConfig:
     compile: bool = False  # torch.compile actor, critics and (twin) the env step
     prior: str = setting("auto", ("auto", *PRIOR_PRESETS))  # prior preset: "urdf", "paper" or "auto" (module docstring)
     eval_every: int = setting(10_000, COUNT)  # transitions between held-out evaluations (always in PyBullet)
+    # training seconds between held-out evaluations (evaluations not counted); when > 0 it replaces eval_every,
+    # so learners of different step rates are evaluated at the same interval of training time (issue 26)
+    eval_every_s: float = setting(0.0, Range(0, 10**6))
     eval_episodes: int = setting(20, Range(1, 10_000))  # held-out targets per evaluation (reset(seed=1_000_000 + i))
     checkpoint_every: int = setting(10_000, COUNT)  # transitions between checkpoints (at the next checkpointable step)
     # the run's length in environment transitions, any learner (SHAC: to its window's end)

@@ -70,9 +70,10 @@ class SB3Policy:
 
 
 def train_sb3(algo: str, params: dict, robot: str, task: str, seed: int, minutes: float, eval_every: int,
-              eval_episodes: int, run_dir: Path, report=None):
+              eval_episodes: int, run_dir: Path, report=None, eval_every_s: float = 0.0):
     """Train for ``minutes`` of training time, evaluating on the validation targets every ``eval_every``
-    steps (a metrics.jsonl row each, and ``report(row)``); returns the model (also saved as model.zip)."""
+    steps — or every ``eval_every_s`` training seconds when that is > 0, as our loop does (a metrics.jsonl
+    row each, and ``report(row)``); returns the model (also saved as model.zip)."""
     import stable_baselines3 as sb3
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
@@ -96,14 +97,22 @@ def train_sb3(algo: str, params: dict, robot: str, task: str, seed: int, minutes
 
         policy, kw["policy_kwargs"] = getattr(gt, GT_POLICIES[algo]), gt.gt_policy_kwargs(env)
     model = getattr(sb3, ALGOS[algo])(policy, env, seed=seed, device="cpu", verbose=0, **kw)
-    t0, eval_s = time.perf_counter(), [0.0]
+    t0, eval_s, next_s = time.perf_counter(), [0.0], [eval_every_s]
     budget = 60.0 * minutes
+
+    def due(steps: int, train_s: float) -> bool:
+        if eval_every_s <= 0:
+            return steps % eval_every == 0
+        if train_s < next_s[0]:
+            return False
+        next_s[0] = (train_s // eval_every_s + 1) * eval_every_s
+        return True
 
     class Evaluate(BaseCallback):
         def _on_step(self) -> bool:
             train_s = time.perf_counter() - t0 - eval_s[0]
             done = train_s >= budget
-            if self.num_timesteps % eval_every == 0 or done:
+            if due(self.num_timesteps, train_s) or done:
                 t_eval = time.perf_counter()
                 summary, _ = evaluate_policy(eval_env, SB3Policy(self.model), eval_episodes)
                 eval_s[0] += time.perf_counter() - t_eval

@@ -23,7 +23,8 @@ schedule, the metric and the search space::
 
 Every trial is an ordinary run (``OUT/trials/TRIAL``, made by ``tools.trainer.make_config``, so a
 setting is checked as ``train --set`` checks it), trained in its Ray worker with one torch thread and
-evaluated on the validation targets every ``eval_every`` steps; each evaluation is reported to Tune
+evaluated on the validation targets every ``eval_every`` steps (or every ``eval_every_s`` training
+seconds, the same clock for learners of different step rates); each evaluation is reported to Tune
 with ``train_s`` (training seconds, ASHA's clock). The metric defaults to the held-out RMSE
 (minimised): it is continuous, where the share of *tracked* episodes (reported too) ties most trials
 of a 10-episode evaluation. ``OUT/tune.json`` holds the search, every trial's settings and every
@@ -64,6 +65,7 @@ class Search:
     trials: int = 16  # settings sampled (TPE), each trained for at most `minutes`
     minutes: float = 2.0  # training minutes per trial (evaluations not counted)
     eval_every: int = 1000
+    eval_every_s: float = 0.0  # > 0: evaluate every this many training seconds instead (every learner alike)
     eval_episodes: int = 10
     metric: str = "rmse"
     seed: int = 0  # the trials' training seed, and the sampler's
@@ -97,6 +99,10 @@ class Search:
         if arms := test_arms_in(self.robot):
             raise StructPriorError(f"{', '.join(arms)}: test arm(s) (robots.ARM_SETS), kept for a result's final "
                                    "report; tune on the training or validation arms")  # fmt: skip
+        if isinstance(self.eval_every_s, bool) or not isinstance(self.eval_every_s, int | float) or not (
+                0 <= self.eval_every_s <= 60 * self.minutes):
+            raise StructPriorError(f"eval_every_s must be 0 (evaluate every eval_every steps) or a number of training "
+                                   f"seconds up to the budget, got {printable(repr(self.eval_every_s), 80)}")  # fmt: skip
         if self.metric not in METRICS:
             raise StructPriorError(f"unknown metric '{printable(str(self.metric), 80)}'; known: {', '.join(METRICS)}")
         if not self.space or not isinstance(self.space, dict):
@@ -136,7 +142,8 @@ class Search:
         """The whole run config of one trial with ``params`` (a dict of config keys)."""
         from tools.trainer import make_config
 
-        over = self.set | params | {"eval_every": self.eval_every, "eval_episodes": self.eval_episodes,
+        over = self.set | params | {"eval_every": self.eval_every, "eval_every_s": self.eval_every_s,
+                                    "eval_episodes": self.eval_episodes,
                                     "checkpoint_every": 10**12, "seed": self.seed}  # fmt: skip
         return make_config(self.robot, self.actor, preset_name=self.preset, algo=self.algo, task=self.task,
                            sim=self.sim, num_envs=self.num_envs, device="cpu", overrides=over)  # fmt: skip
@@ -203,7 +210,8 @@ def _trial(params: dict, search: dict, out: str) -> None:
         atomic_write_text(run_dir / "config.json", json.dumps({"search": search, "params": params}, indent=1))
         train_sb3(s.algo, s.set | params, s.robot, s.task, s.seed, s.minutes, s.eval_every, s.eval_episodes, run_dir,
                   lambda row: tune.report({"step": row["step"], "train_s": row["train_s"],
-                                           **{k: row[k] for k in keys if k in row}}))  # fmt: skip
+                                           **{k: row[k] for k in keys if k in row}}),
+                  eval_every_s=s.eval_every_s)  # fmt: skip
         return
     cfg = s.config(params)
     atomic_write_text(run_dir / "config.json", json.dumps(cfg.to_dict(), indent=1))
