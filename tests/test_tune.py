@@ -69,13 +69,14 @@ def test_a_real_search_reaches_its_trials_and_picks_the_best(tmp_path, capsys):
     assert "best of 3 trials" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("name", ["td3_twin", "shac_no_value", "td3_pybullet", "sb3_td3", "sb3_sac", "sb3_td3_gt"])
+@pytest.mark.parametrize("name", ["td3_twin", "shac_no_value", "shac_value", "td3_pybullet", "sb3_td3", "sb3_sac",
+                                  "sb3_td3_gt"])
 def test_the_committed_searches_parse_and_share_one_budget(name):
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1] / "benchmarks" / "tuning"
-    assert {p.stem for p in root.glob("*.toml")} == {"td3_twin", "shac_no_value", "td3_pybullet", "sb3_td3", "sb3_sac",
-                                                 "sb3_td3_gt"}
+    assert {p.stem for p in root.glob("*.toml")} == {"td3_twin", "shac_no_value", "shac_value", "td3_pybullet", "sb3_td3",
+                                                 "sb3_sac", "sb3_td3_gt"}
     s = Search.from_file(root / f"{name}.toml")
     assert (s.trials, s.minutes, s.robot, s.task, s.metric) == (16, 2.0, "iiwa", "tracking", "rmse")
     assert s.sb3 == name.startswith("sb3") and (s.sb3 or s.actor == "gt")
