@@ -180,3 +180,6 @@ def test_tuned_report_refuses_an_empty_folder_and_a_used_seed(tmp_path, capsys):
                                      "best": {"params": {"td3.tau": 0.005}}}))
     assert "report on fresh seeds" in one_line_error(capsys, report_main, [str(tune_json), "--seeds", "3", "--out",
                                                                            str(tmp_path / "o")])
+    bad_clock = [str(tune_json), "--seeds", "4", "--out", str(tmp_path / "o"), "--eval-every-s", "-5"]
+    assert "eval_every_s must be" in one_line_error(capsys, report_main, bad_clock)
+    assert not (tmp_path / "o").exists()  # refused before anything is written
