@@ -50,6 +50,22 @@ from structprior.files import atomic_write_text
 CHECKPOINT_KEYS = ("step", "episode", "agent", "buffer", "torch_gen", "torch_rng", "env", "loop")
 
 
+class SecondsSchedule:
+    """Evaluations every ``every_s`` training seconds: due when ``train_s`` reaches the next multiple of
+    ``every_s`` after the one the schedule was first asked at (a session's start or resume). The one
+    rule for this loop and for the SB3 learner (tools.sb3_learner), so both keep the same clock."""
+
+    def __init__(self, every_s: float):
+        self.every_s, self.next_s = every_s, None
+
+    def due(self, train_s: float) -> bool:
+        first = self.next_s is None
+        if first or train_s >= self.next_s:
+            self.next_s = (train_s // self.every_s + 1) * self.every_s
+            return not first
+        return False
+
+
 class TrainingLoop:
     """The mutable state of one run. ``cfg`` is immutable; env, learner and evaluation are injected
     (``tools.trainer.build_trainer`` wires the real ones), so the schedule is testable with fakes.
@@ -80,7 +96,8 @@ class TrainingLoop:
         self.eval_s = 0.0  # of all sessions: evaluations and the reference controller
         self.eval_s_session = 0.0
         self.time_limit_s: float | None = None  # training seconds of this session (train --minutes)
-        self.next_eval_s: float | None = None  # train_s of the next evaluation (eval_every_s); set on first use
+        every_s = getattr(cfg, "eval_every_s", 0.0)
+        self.seconds_schedule = SecondsSchedule(every_s) if every_s > 0 else None  # None: by eval_every steps
         self.bar = None
 
     @property
@@ -264,15 +281,9 @@ class TrainingLoop:
         """Whether the iteration that took ``step`` from ``before`` crossed an evaluation: a multiple of
         ``eval_every`` transitions, or of ``eval_every_s`` training seconds when that is set. Only the
         schedule depends on the clock: an evaluation touches no state the training reads."""
-        every_s = getattr(self.cfg, "eval_every_s", 0.0)
-        if every_s <= 0:
+        if self.seconds_schedule is None:
             return self.step // self.cfg.eval_every > before // self.cfg.eval_every
-        if self.next_eval_s is None:  # the first crossing after this session's start (or resume)
-            self.next_eval_s = (self.train_s() // every_s + 1) * every_s
-        if self.train_s() < self.next_eval_s:
-            return False
-        self.next_eval_s = (self.train_s() // every_s + 1) * every_s
-        return True
+        return self.seconds_schedule.due(self.train_s())
 
     def progress_line(self, before: int) -> None:
         """Without a terminal (a log file, a study worker) the bar is off: one stdout line per 10 %,

@@ -80,6 +80,7 @@ def train_sb3(algo: str, params: dict, robot: str, task: str, seed: int, minutes
     from stable_baselines3.common.noise import NormalActionNoise
 
     import robots
+    from agents.loop import SecondsSchedule
     from envs import TASKS, TrackingEnv
     from envs.evaluation import evaluate_policy
     from tools.trainer import summary_row
@@ -97,16 +98,14 @@ def train_sb3(algo: str, params: dict, robot: str, task: str, seed: int, minutes
 
         policy, kw["policy_kwargs"] = getattr(gt, GT_POLICIES[algo]), gt.gt_policy_kwargs(env)
     model = getattr(sb3, ALGOS[algo])(policy, env, seed=seed, device="cpu", verbose=0, **kw)
-    t0, eval_s, next_s = time.perf_counter(), [0.0], [eval_every_s]
+    t0, eval_s = time.perf_counter(), [0.0]
     budget = 60.0 * minutes
+    seconds = SecondsSchedule(eval_every_s) if eval_every_s > 0 else None
+    if seconds is not None:
+        seconds.due(0.0)  # the clock starts with the training
 
     def due(steps: int, train_s: float) -> bool:
-        if eval_every_s <= 0:
-            return steps % eval_every == 0
-        if train_s < next_s[0]:
-            return False
-        next_s[0] = (train_s // eval_every_s + 1) * eval_every_s
-        return True
+        return steps % eval_every == 0 if seconds is None else seconds.due(train_s)
 
     class Evaluate(BaseCallback):
         def _on_step(self) -> bool:
