@@ -175,6 +175,13 @@ def time_to_tracked(run: Path, level: float = TRACKED_LEVEL) -> tuple[float, boo
     return (float(hit["train_s"]), True) if hit else (float(rows[-1]["train_s"]), False)
 
 
+def eval_clock(run: Path) -> str:
+    """How often a run's validation curve was evaluated: every S training seconds, or every N steps."""
+    doc = json.loads((run / "config.json").read_text())
+    cfg = doc.get("search", doc)  # an SB3 run keeps its search; ours, its RunConfig
+    return f"{cfg['eval_every_s']:g} s" if cfg.get("eval_every_s") else f"{cfg['eval_every']} steps"
+
+
 def ratio_ci(a: np.ndarray, b: np.ndarray, key: str, reps: int) -> tuple[float, float, float]:
     """IQM(a) / IQM(b) and its 95 % percentile-bootstrap CI, each learner's seeds resampled on their own."""
     from tools.aggregate import iqm
@@ -202,7 +209,8 @@ def time_table(out: Path, rows: dict, stats: dict, reps: int) -> list[str]:
         return []
     lines = [f"Time to {TRACKED_LEVEL:.0%} tracked (validation curve, training seconds; a run that never got "
              "there counts at its budget, so those IQMs are lower bounds):", "",
-             "| learner | reached | time s, IQM [95 % CI] | ratio to the fastest [95 % CI] |", "|---|---|---|---|"]
+             "| learner | evaluated every | reached | time s, IQM [95 % CI] | ratio to the fastest [95 % CI] |",
+             "|---|---|---|---|---|"]
     est = {k: estimate(list(t), f"tuned/{k}/time90", reps) for k, (t, _) in times.items()}
     fastest = min(times, key=lambda k: est[k]["iqm"])
     for name, (t, ok) in times.items():
@@ -210,7 +218,8 @@ def time_table(out: Path, rows: dict, stats: dict, reps: int) -> list[str]:
         r = ratio_ci(t, times[fastest][0], f"tuned/{name}/{fastest}/time90", reps)
         low = "" if ok == len(t) else "≥ "
         ratio = "1 (the fastest)" if name == fastest else f"{low}{r[0]:.2f} [{r[1]:.2f}, {r[2]:.2f}]"
-        lines.append(f"| {name} | {ok} of {len(t)} | {low}{e['iqm']:.0f} [{e['iqm_ci'][0]:.0f}, {e['iqm_ci'][1]:.0f}] "
+        clock = " / ".join(sorted({eval_clock(out / f"{name}_seed{x['seed']}") for x in rows[name]}))
+        lines.append(f"| {name} | {clock} | {ok} of {len(t)} | {low}{e['iqm']:.0f} [{e['iqm_ci'][0]:.0f}, {e['iqm_ci'][1]:.0f}] "
                      f"| {ratio} |")
         stats[name]["time_to_90_tracked"] = e | {"reached": ok, "ratio_to_fastest": r}
     return lines
@@ -244,8 +253,10 @@ def _main(argv: list[str] | None = None) -> int:
                 search = dataclasses.replace(search, eval_every_s=args.eval_every_s).checked()
             if search.seed in args.seeds:
                 raise StructPriorError(f"seed {search.seed} trained {path}'s search: report on fresh seeds")
-            (args.out / "searches").mkdir(parents=True, exist_ok=True)
-            shutil.copy(path, args.out / "searches" / f"{search.name}.json")  # the search's raw results, beside
+            kept = args.out / "searches" / f"{search.name}.json"  # the search's raw results, beside
+            kept.parent.mkdir(parents=True, exist_ok=True)
+            if not kept.exists() or not kept.samefile(path):  # a rerun may read the kept copy itself
+                shutil.copy(path, kept)
             for seed in args.seeds:
                 r = train_and_test(search, params, seed, args.out, args.runs)
                 s = r["final"]["summary"]

@@ -167,6 +167,34 @@ def test_tuned_report_tables_come_from_the_raw_files(tmp_path):
     assert "| fast | 5 | 1002 (median) |" in table and (tmp_path / "tables.md").read_text().strip() == table.strip()
 
 
+def test_tuned_report_time_table_reads_each_runs_curve_and_clock(tmp_path):
+    """Time to 90 % tracked: the first validation evaluation at ≥ 0.9, an unreached run at its last (a lower
+    bound, marked ≥), and the evaluation clock each learner's runs were on (seconds, or steps)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from tuned_report import aggregate
+
+    _planted(tmp_path, "a", [0.004] * 5)
+    _planted(tmp_path, "b", [0.004] * 5)
+    for seed in range(5):
+        curve = [(10.0, 0.2), (20.0, 0.95), (30.0, 1.0)]
+        (tmp_path / f"a_seed{seed}" / "config.json").write_text(json.dumps({"eval_every": 100, "eval_every_s": 10.0}))
+        (tmp_path / f"b_seed{seed}" / "config.json").write_text(
+            json.dumps({"search": {"eval_every": 500, "eval_every_s": None}}))
+        b_curve = [(40.0, 0.5), (80.0, 0.95 if seed < 2 else 0.6), (120.0, 0.8)]
+        for name, rows in (("a", curve), ("b", b_curve)):
+            text = "".join(json.dumps({"train_s": t, "tracked": k}) + "\n" for t, k in rows)
+            (tmp_path / f"{name}_seed{seed}" / "metrics.jsonl").write_text(text)
+    table = aggregate(tmp_path, reps=200)
+    stats = json.loads((tmp_path / "aggregate.json").read_text())
+    assert stats["a"]["time_to_90_tracked"]["iqm"] == pytest.approx(20.0)
+    assert stats["b"]["time_to_90_tracked"]["reached"] == 2
+    assert stats["b"]["time_to_90_tracked"]["iqm"] == pytest.approx((80 + 120 + 120) / 3, abs=0.01)  # 80 80 120 120 120, trimmed
+    assert "| a | 10 s | 5 of 5 | 20 [" in table and "| b | 500 steps | 2 of 5 | ≥ 107 [" in table
+
+
 def test_tuned_report_refuses_an_empty_folder_and_a_used_seed(tmp_path, capsys):
     import sys
     from pathlib import Path
