@@ -101,6 +101,18 @@ def test_the_tuned_block_is_its_files(name):
                                      for e in mine)  # fmt: skip
 
 
+@pytest.mark.parametrize("name", TUNED)
+def test_every_tuned_learner_was_evaluated_on_one_clock(name):
+    """Issue 26, item 3: every learner's validation curve on the same interval of training seconds, so the
+    times to 90 % tracked compare at one resolution (``tuned_report.py --eval-every-s S``)."""
+    out = ROOT / "results" / name
+    clocks = {}
+    for run in sorted(p.parent for p in out.glob("*/test_eval.json")):
+        doc = json.loads((run / "config.json").read_text())
+        clocks[run.name] = doc.get("search", doc).get("eval_every_s")  # SB3 runs keep their search
+    assert clocks and len(set(clocks.values())) == 1 and next(iter(clocks.values())), clocks
+
+
 AGNOSTIC = ROOT / "results" / "agnostic_zero_shot"
 
 
