@@ -105,12 +105,13 @@ def test_the_tuned_block_is_its_files(name):
 def test_every_tuned_learner_was_evaluated_on_one_clock(name):
     """Issue 26, item 3: every learner's validation curve on the same interval of training seconds, so the
     times to 90 % tracked compare at one resolution (``tuned_report.py --eval-every-s S``)."""
-    out = ROOT / "results" / name
-    clocks = {}
-    for run in sorted(p.parent for p in out.glob("*/test_eval.json")):
-        doc = json.loads((run / "config.json").read_text())
-        clocks[run.name] = doc.get("search", doc).get("eval_every_s")  # SB3 runs keep their search
-    assert clocks and len(set(clocks.values())) == 1 and next(iter(clocks.values())), clocks
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from tuned_report import eval_clock  # the report's own reading of a run's config ("15 s" or "N steps")
+
+    clocks = {run.name: eval_clock(run) for run in sorted(p.parent for p in (ROOT / "results" / name).glob("*/test_eval.json"))}
+    assert clocks and len(set(clocks.values())) == 1 and next(iter(clocks.values())).endswith(" s"), clocks
 
 
 AGNOSTIC = ROOT / "results" / "agnostic_zero_shot"
