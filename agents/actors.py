@@ -21,7 +21,7 @@ from agents.config import NetConfig
 from structprior.layout import ObsLayout
 from structprior.nn import NodeFeatureEncoder, StructuralAttentionBias
 from structprior.prior import StructuralPrior
-from structprior.universal import W_COLUMN
+from structprior.universal import RAW_DIM, W_COLUMN, resolved_rate
 
 
 def sinusoidal_encoding(n: int, d: int) -> torch.Tensor:
@@ -298,8 +298,55 @@ class UniversalGTActor(FusedGraphTransformer):
 
 
 
+class TaskSpaceUGTActor(UniversalGTActor):
+    """The robot-agnostic GT commanding the hand: issue 29's task-space action parameterisation.
+
+    Same encoder as ``ugt``; two heads read its features f. The hand head maps [mean_j f_j ‖ g − p_ee
+    ‖ ref_err / 5 cm] to a hand velocity v = V_HAND tanh(c) + k ref_err (m/s; k = 100 κ a learned
+    feedback gain in 1/s, κ init 0), and the per-joint head gives a null-space motion q̇₀ = a_max
+    tanh(u_i) (its last layer init 0: training starts from pure hand control). Each arm's Jacobian —
+    the observation's j_i times its reach — maps them to joints, q̇ = J⁺_λ v + (I − J⁺_λ J) q̇₀
+    (:func:`~structprior.universal.resolved_rate`), and ã = q̇ / a_max is scaled down as a whole when
+    a joint would pass a_max, so the hand keeps its direction. What the network learns — where the
+    hand goes next — is the same for every arm; how an arm's joints get it there is its Jacobian's.
+    Outputs ã ∈ [−1, 1]^M like ``ugt`` (padding 0), so envs, trainers and exports are unchanged.
+    """
+
+    kind = "ugt-task"
+    V_HAND = 0.25  # m/s: the hand head's range (the task's reference moves at ≤ ~0.1 m/s)
+    # 1/s per unit κ. Adam moves κ by about its learning rate per update (SHAC: 5e-4, decaying), and a
+    # 400k-step run has ~420 updates: at 10 the gain stayed at 0.15/s after 100k steps; at 100, DLS's
+    # 8/s is ~160 updates from κ = 0
+    GAIN_SCALE = 100.0
+
+    def __init__(self, prior: StructuralPrior | None, net: NetConfig, a_max: float, layout: ObsLayout):
+        super().__init__(prior, net, a_max, layout)
+        layout.require("hand")
+        self.hand_head = nn.Sequential(nn.Linear(net.d_model + 6, net.head_hidden), nn.ELU(), nn.Linear(net.head_hidden, 3))
+        self.kappa = nn.Parameter(torch.zeros(()))
+        nn.init.zeros_(self.head[-1].weight)
+        nn.init.zeros_(self.head[-1].bias)
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        f = self.encode(s)
+        x, mask, _, _ = self.unpack(s)
+        hand = self.layout.get(s, "hand")
+        to_goal, ref_err, reach, a_max = hand[:, :3], hand[:, 3:6], hand[:, 6:7], hand[:, 7:8]
+        ctx = (f * mask[..., None]).sum(1) / mask.sum(1, keepdim=True).clamp_min(1.0)
+        c = self.hand_head(torch.cat([ctx, to_goal, ref_err / 0.05], dim=-1))
+        v = self.V_HAND * torch.tanh(c) + self.GAIN_SCALE * self.kappa * ref_err
+        u = self.head(torch.cat([f, ctx[:, None].expand_as(f)], dim=-1)).squeeze(-1) * mask
+        J = (x[..., RAW_DIM : RAW_DIM + 3] * reach[..., None] * mask[..., None]).transpose(1, 2)  # (B, 3, M) m/rad
+        a = resolved_rate(J, v, a_max * torch.tanh(u)) / a_max
+        return a / a.abs().amax(-1, keepdim=True).clamp_min(1.0)
+
+    def preact(self, s: torch.Tensor) -> torch.Tensor:
+        """u with tanh(u) = ã, for TD3's regulariser (method §5)."""
+        return torch.atanh(self.forward(s).clamp(-1 + 1e-6, 1 - 1e-6))
+
+
 ACTORS = {cls.kind: cls for cls in (MLPActor, GNNActor, TransformerActor, GTActor)}  # the paper's four
-AGNOSTIC_ACTORS = {UniversalGTActor.kind: UniversalGTActor}  # robot-agnostic (method §11)
+AGNOSTIC_ACTORS = {c.kind: c for c in (UniversalGTActor, TaskSpaceUGTActor)}  # robot-agnostic (method §11)
 
 
 def make_actor(kind: str, prior: StructuralPrior, net: NetConfig, a_max: float, layout: ObsLayout) -> nn.Module:

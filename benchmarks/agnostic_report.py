@@ -39,12 +39,13 @@ PASSES = {"validation": (*SEEN, *robots.VALIDATION_ARMS), "test": robots.TEST_AR
 TRACKED_ARM = 0.9  # an arm counts as tracked when ≥ 90 % of its episodes are (strict criterion)
 
 
-def evaluate_run(run: Path, out: Path, episodes: int) -> None:
-    """Both passes of one policy; their evaluation.json files copied to ``out/<run's parent>/``."""
+def evaluate_run(run: Path, out: Path, episodes: int, passes: tuple[str, ...] = tuple(PASSES)) -> None:
+    """The passes of one policy; their evaluation.json files copied to ``out/<run's parent>/``."""
     dest = out / run.parent.name
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(run / "config.json", dest / "config.json")
-    for targets, arms in PASSES.items():
+    for targets in passes:
+        arms = PASSES[targets]
         cmd = [sys.executable, "-m", "tools.evaluate", str(run), "--episodes", str(episodes), "--targets", targets,
                "--robot", ",".join(arms)]  # fmt: skip
         subprocess.run(cmd, cwd=ROOT, check=True)
@@ -55,29 +56,35 @@ def _cell(m: dict) -> str:
     return f"{m['tracked']['mean']:.2f} / {1000 * m['rmse']['mean']:.0f} / {1000 * m['max_deviation']['mean']:.0f}"
 
 
-def table(out: Path) -> str:
-    """Per arm: tracked / RMSE mm / max deviation mm of each policy and of DLS; tallies per set."""
-    runs = sorted(p for p in out.iterdir() if (p / "test.json").is_file())
+def _metrics(doc: dict, arm: str) -> dict:
+    """One arm's metrics of the policy an evaluation.json holds (keyed by its actor: ugt, ugt-task)."""
+    return doc["robots"][arm]["metrics"][doc["actor"]]
+
+
+def table(out: Path, passes: tuple[str, ...] = tuple(PASSES)) -> str:
+    """Per arm: tracked / RMSE mm / max deviation mm of each policy and of DLS; tallies per set.
+    Policies with every pass of ``passes`` (validation alone: before the final report)."""
+    runs = sorted(p for p in out.iterdir() if all((p / f"{t}.json").is_file() for t in passes))
     if not runs:
-        raise StructPriorError(f"{out} holds no policy's test.json; run this script on trained runs first")
-    docs = {r.name: {t: json.loads((r / f"{t}.json").read_text()) for t in PASSES} for r in runs}
+        raise StructPriorError(f"{out} holds no policy's {' and '.join(passes)}.json; run this script on trained runs first")
+    docs = {r.name: {t: json.loads((r / f"{t}.json").read_text()) for t in passes} for r in runs}
     head = ["arm", "set", "joints", *(f"{n}" for n in docs), "DLS"]
     lines = [f"**Zero-shot, {EPISODES} episodes per arm: tracked / RMSE mm / max deviation mm**", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]  # fmt: skip
-    tally = {t: {n: [] for n in [*docs, "DLS"]} for t in PASSES}
-    for targets, arms in PASSES.items():
-        for arm in arms:
+    tally = {t: {n: [] for n in [*docs, "DLS"]} for t in passes}
+    for targets in passes:
+        for arm in PASSES[targets]:
             first = docs[runs[0].name][targets]["robots"][arm]
-            cells = [_cell(docs[n][targets]["robots"][arm]["metrics"]["ugt"]) for n in docs]
+            cells = [_cell(_metrics(docs[n][targets], arm)) for n in docs]
             cells.append(_cell(first["metrics"]["dls"]))
             kind = "train" if arm in SEEN else targets
             lines.append(f"| {arm} | {kind} | {first['joints']} | " + " | ".join(cells) + " |")
             if arm in SEEN:
                 continue
             for n in docs:
-                tally[targets][n].append(docs[n][targets]["robots"][arm]["metrics"]["ugt"])
+                tally[targets][n].append(_metrics(docs[n][targets], arm))
             tally[targets]["DLS"].append(first["metrics"]["dls"])
-    for targets in PASSES:
+    for targets in passes:
         rows = tally[targets]
         cnt = [f"{sum(m['tracked']['mean'] >= TRACKED_ARM for m in v)} of {len(v)}" for v in rows.values()]
         med = [f"{1000 * float(np.median([m['rmse']['mean'] for m in v])):.0f} mm" for v in rows.values()]
@@ -91,17 +98,22 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("runs", nargs="*", type=Path, help="run directories of recipe-C policies (…/multi)")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / NAME)
     ap.add_argument("--episodes", type=int, default=EPISODES)
+    ap.add_argument("--validation-only", action="store_true",
+                    help="the validation pass alone (choosing among recipes; the test arms stay unseen)")
     ap.add_argument("--aggregate-only", action="store_true", help="rebuild the table from OUT alone")
     ap.add_argument("--record", action="store_true", help=f"write the table into RESULTS.md's block {NAME}")
     args = ap.parse_args(argv)
+    passes = ("validation",) if args.validation_only else tuple(PASSES)
+    if args.record and args.validation_only:
+        raise StructPriorError("--record writes the headline, which needs the test pass: drop --validation-only")
     if not args.aggregate_only:
         if not args.runs:
             raise StructPriorError("give the run directories to evaluate, or --aggregate-only")
         for run in args.runs:
-            evaluate_run(run.resolve(), args.out, args.episodes)
-    text = table(args.out)
+            evaluate_run(run.resolve(), args.out, args.episodes, passes)
+    text = table(args.out, passes)
     print(text)
-    (args.out / "table.md").write_text(text)
+    (args.out / ("validation.md" if args.validation_only else "table.md")).write_text(text)
     if args.record:
         sys.path.insert(0, str(ROOT / "benchmarks"))
         from results import record

@@ -10,6 +10,7 @@ and the ``tracking`` extras a_prev, ref_err, phase) becomes, per sample, the con
 | `mask` | M | – | 1 for the robot's N joints, 0 for padding |
 | `P` | M·M | – | the prior P (method §2), zero-padded |
 | `A` | M·M | – | the row-normalised chain adjacency A, zero-padded |
+| `hand` | 8 | m, m, m, rad/s | g − p_ee (3), p_ref(t+1) − p_ee (3), the arm's reach Σl_i and its a_max: what a task-space actor needs to command the hand in metres (:func:`resolved_rate`) |
 
 with M = ``MAX_JOINTS``. Joint identity comes from the descriptors, never from an index embedding,
 so a joint of an unseen arm is described by what it is. The Jacobian features say what the joint
@@ -39,6 +40,8 @@ JACOBIAN_DIM = 5
 DESCRIPTOR_DIM = 5
 NODE_DIM = RAW_DIM + JACOBIAN_DIM + DESCRIPTOR_DIM
 W_COLUMN = RAW_DIM + JACOBIAN_DIM + 2  # w_i among a node's features (descriptors: l, r, w, …)
+HAND_DIM = 8  # the `hand` field: g − p_ee, ref_err, reach, a_max
+DAMPING = 0.05  # m: λ of the damped pseudo-inverse, the DLS controller's (envs.dls)
 NEEDS = ("q", "qd", "p_ee", "goal", "a_prev", "ref_err", "phase")
 
 
@@ -49,6 +52,7 @@ def universal_layout(m: int = MAX_JOINTS) -> ObsLayout:
             ObsField("mask", m, "-", "1 for a real joint, 0 for padding"),
             ObsField("P", m * m, "-", "prior P, zero-padded"),
             ObsField("A", m * m, "-", "row-normalised chain adjacency, zero-padded"),
+            ObsField("hand", HAND_DIM, "m, rad/s", "g − p_ee, ref_err (m), reach (m), a_max (rad/s)"),
         )
     )
 
@@ -111,8 +115,24 @@ class RobotTable:
         pad = s.new_zeros(b, self.m - self.n, RAW_DIM + JACOBIAN_DIM)
         desc = self._desc.to(s.device, s.dtype).expand(b, -1, -1)
         nodes = torch.cat([torch.cat([torch.cat([raw, jac], dim=-1), pad], dim=1), desc], dim=-1).reshape(b, -1)
-        return torch.cat([nodes, self._const.to(s.device, s.dtype).expand(b, -1)], dim=-1)
+        scale = s.new_tensor([self.reach, self.a_max]).expand(b, -1)
+        hand = torch.cat([v, get(s, "ref_err") / 100.0, scale], dim=-1)  # ref_err: cm → m
+        return torch.cat([nodes, self._const.to(s.device, s.dtype).expand(b, -1), hand], dim=-1)
 
     def decode(self, a: torch.Tensor) -> torch.Tensor:
         """(B, M) normalised actions → (B, N) joint velocities of this robot."""
         return a[..., : self.n] * self.a_max
+
+
+def resolved_rate(J: torch.Tensor, v: torch.Tensor, null: torch.Tensor, damping: float = DAMPING) -> torch.Tensor:
+    """q̇ = J⁺_λ v + (I − J⁺_λ J) q̇₀ with J⁺_λ = Jᵀ(JJᵀ + λ²I)⁻¹: the joint velocities that move the
+    hand at v (m/s) with the least joint motion, plus q̇₀ projected where the hand does not move.
+
+    J (B, 3, M) m/rad (a padded joint's column is zero, so its q̇ is q̇₀'s, which callers zero), v
+    (B, 3), null q̇₀ (B, M). Differentiable in all three; the damping keeps it bounded at singularities."""
+    JJt = J @ J.transpose(1, 2) + damping**2 * torch.eye(3, dtype=J.dtype, device=J.device)
+
+    def pinv(x: torch.Tensor) -> torch.Tensor:  # J⁺_λ x, x (B, 3)
+        return (J.transpose(1, 2) @ torch.linalg.solve(JJt, x[..., None])).squeeze(-1)
+
+    return pinv(v) + null - pinv((J @ null[..., None]).squeeze(-1))

@@ -69,9 +69,10 @@ def test_range_descriptor_is_capped_at_a_full_turn():
     assert np.allclose(joint_descriptors(iiwa)[:, 1], iiwa.r / 180.0)
 
 
-def test_actor_serves_mixed_arms_and_ignores_padding_and_batch_mates():
+@pytest.mark.parametrize("kind", ["ugt", "ugt-task"])
+def test_actor_serves_mixed_arms_and_ignores_padding_and_batch_mates(kind):
     torch.manual_seed(0)
-    actor = make_actor("ugt", None, NetConfig(), 1.0, universal_layout())
+    actor = make_actor(kind, None, NetConfig(), 1.0, universal_layout())
     iiwa, ur5 = table("iiwa"), table("ur5")
     s7, s6 = torch.randn(4, iiwa.layout.dim), torch.randn(4, ur5.layout.dim)
     mixed = torch.cat([iiwa.encode(s7), ur5.encode(s6)])
