@@ -48,7 +48,8 @@ def evaluate_run(run: Path, out: Path, episodes: int, passes: tuple[str, ...] = 
         arms = PASSES[targets]
         cmd = [sys.executable, "-m", "tools.evaluate", str(run), "--episodes", str(episodes), "--targets", targets,
                "--robot", ",".join(arms)]  # fmt: skip
-        subprocess.run(cmd, cwd=ROOT, check=True)
+        if subprocess.run(cmd, cwd=ROOT).returncode:  # evaluate has said why, in one line
+            raise StructPriorError(f"evaluating {run} on the {targets} arms failed (above); nothing of it was kept")
         shutil.copyfile(run / "evaluation.json", dest / f"{targets}.json")
 
 

@@ -73,7 +73,7 @@ def robot_names(robot: str) -> list[str]:
 @dataclass(frozen=True)
 class RunConfig:
     robot: str = setting("iiwa", "a registered name or URDF path, comma-separated for ugt")  # the arm(s) to train on
-    # the policy network: the paper's four (method §3–4), or ugt, the robot-agnostic GT (§11)
+    # the policy network: the paper's four (method §3–4), or ugt, the robot-agnostic GT (§11; ugt-task commands the hand)
     actor: str = setting("gt", (*ACTORS, *AGNOSTIC_ACTORS))
     algo: str = setting("td3", ALGOS)  # learner: TD3 (method §5) or SHAC through the twin's gradients (§9)
     # the named recipe a run starts from (PRESETS): track (SHAC), quick (TD3), twin (TD3 in the twin), paper
@@ -125,7 +125,7 @@ class RunConfig:
             raise StructPriorError('init_from must be null or {"run", "step", "sha256"[, "critic"]} (written by --init-from)')
         several = len(robot_names(self.robot)) > 1
         if several and self.actor not in AGNOSTIC_ACTORS:
-            raise StructPriorError(f"several robots ({self.robot}) need a robot-agnostic actor: --actor ugt")
+            raise StructPriorError(f"several robots ({self.robot}) need a robot-agnostic actor: --actor ugt or ugt-task")
         spec = self.robot_spec
         if isinstance(spec, list):
             if not several or not spec or not all(isinstance(x, dict) for x in spec):
