@@ -301,9 +301,10 @@ class UniversalGTActor(FusedGraphTransformer):
 class TaskSpaceUGTActor(UniversalGTActor):
     """The robot-agnostic GT commanding the hand: issue 29's task-space action parameterisation.
 
-    Same encoder as ``ugt``; two heads read its features f. The hand head maps [mean_j f_j ‖ g − p_ee
-    ‖ ref_err / 5 cm] to a hand velocity v = V_HAND tanh(c) + k ref_err (m/s; k = 100 κ a learned
-    feedback gain in 1/s, κ init 0), and the per-joint head gives a null-space motion q̇₀ = a_max
+    Same encoder as ``ugt``; two heads read its features f. The hand head maps [mean_j f_j ‖
+    (g − p_ee) / reach ‖ ref_err / (5 cm · reach)] to a hand velocity v = reach V_HAND tanh(c) + k ref_err
+    (m/s; k = 100 κ a learned feedback gain in 1/s, κ init 0) — in units of the arm's reach, so an arm
+    at another scale gets the same command scaled, as DLS's would be — and the per-joint head gives a null-space motion q̇₀ = a_max
     tanh(u_i) (its last layer init 0: training starts from pure hand control). Each arm's Jacobian —
     the observation's j_i times its reach — maps them to joints, q̇ = J⁺_λ v + (I − J⁺_λ J) q̇₀
     (:func:`~structprior.universal.resolved_rate`), and ã = q̇ / a_max is scaled down as a whole when
@@ -313,7 +314,7 @@ class TaskSpaceUGTActor(UniversalGTActor):
     """
 
     kind = "ugt-task"
-    V_HAND = 0.25  # m/s: the hand head's range (the task's reference moves at ≤ ~0.1 m/s)
+    V_HAND = 0.25  # reach/s: the hand head's range (the task's reference moves at ≤ ~0.1 reach/s)
     # 1/s per unit κ. Adam moves κ by about its learning rate per update (SHAC: 5e-4, decaying), and a
     # 400k-step run has ~420 updates: at 10 the gain stayed at 0.15/s after 100k steps; at 100, DLS's
     # 8/s is ~160 updates from κ = 0
@@ -333,8 +334,8 @@ class TaskSpaceUGTActor(UniversalGTActor):
         hand = self.layout.get(s, "hand")
         to_goal, ref_err, reach, a_max = hand[:, :3], hand[:, 3:6], hand[:, 6:7], hand[:, 7:8]
         ctx = (f * mask[..., None]).sum(1) / mask.sum(1, keepdim=True).clamp_min(1.0)
-        c = self.hand_head(torch.cat([ctx, to_goal, ref_err / 0.05], dim=-1))
-        v = self.V_HAND * torch.tanh(c) + self.GAIN_SCALE * self.kappa * ref_err
+        c = self.hand_head(torch.cat([ctx, to_goal / reach, ref_err / (0.05 * reach)], dim=-1))
+        v = reach * self.V_HAND * torch.tanh(c) + self.GAIN_SCALE * self.kappa * ref_err
         u = self.head(torch.cat([f, ctx[:, None].expand_as(f)], dim=-1)).squeeze(-1) * mask
         J = (x[..., RAW_DIM : RAW_DIM + 3] * reach[..., None] * mask[..., None]).transpose(1, 2)  # (B, 3, M) m/rad
         a = resolved_rate(J, v, a_max * torch.tanh(u)) / a_max
