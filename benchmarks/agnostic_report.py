@@ -99,14 +99,14 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("runs", nargs="*", type=Path, help="run directories of recipe-C policies (…/multi)")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / NAME)
     ap.add_argument("--episodes", type=int, default=EPISODES)
-    ap.add_argument("--validation-only", action="store_true",
-                    help="the validation pass alone (choosing among recipes; the test arms stay unseen)")
+    ap.add_argument("--passes", nargs="+", choices=tuple(PASSES), default=tuple(PASSES),
+                    help="which passes to run: validation alone to choose among recipes (the test arms stay "
+                         "unseen), test alone for the final report of the chosen one")
     ap.add_argument("--aggregate-only", action="store_true", help="rebuild the table from OUT alone")
-    ap.add_argument("--record", action="store_true", help=f"write the table into RESULTS.md's block {NAME}")
+    ap.add_argument("--record", action="store_true",
+                    help="write the table into RESULTS.md's block named as OUT (OUT_validation for --passes validation)")
     args = ap.parse_args(argv)
-    passes = ("validation",) if args.validation_only else tuple(PASSES)
-    if args.record and args.validation_only:
-        raise StructPriorError("--record writes the headline, which needs the test pass: drop --validation-only")
+    passes = tuple(t for t in PASSES if t in args.passes)
     if not args.aggregate_only:
         if not args.runs:
             raise StructPriorError("give the run directories to evaluate, or --aggregate-only")
@@ -114,12 +114,14 @@ def _main(argv: list[str] | None = None) -> int:
             evaluate_run(run.resolve(), args.out, args.episodes, passes)
     text = table(args.out, passes)
     print(text)
-    (args.out / ("validation.md" if args.validation_only else "table.md")).write_text(text)
-    if args.record:
+    both = passes == tuple(PASSES)
+    (args.out / ("table.md" if both else f"{passes[0]}.md")).write_text(text)
+    if args.record:  # the block is OUT's name (agnostic_zero_shot, …), with _validation for that pass alone
         sys.path.insert(0, str(ROOT / "benchmarks"))
         from results import record
 
-        record(NAME, text.rstrip("\n"), command=f"benchmarks/agnostic_report.py; raw files: results/{NAME}/")
+        block = args.out.name + ("" if both else f"_{passes[0]}")
+        record(block, text.rstrip("\n"), command=f"benchmarks/agnostic_report.py; raw files: results/{args.out.name}/")
     return 0
 
 

@@ -114,20 +114,26 @@ def test_every_tuned_learner_was_evaluated_on_one_clock(name):
     assert clocks and len(set(clocks.values())) == 1 and next(iter(clocks.values())).endswith(" s"), clocks
 
 
-AGNOSTIC = ROOT / "results" / "agnostic_zero_shot"
-
-
-def test_the_zero_shot_block_is_its_files():
-    """benchmarks/agnostic_report.py's block: the table rebuilt from the committed evaluation files, each policy
-    evaluated on the validation arms with validation targets and on the test arms with test targets."""
+@pytest.mark.parametrize("name", ["agnostic_zero_shot", "agnostic_task_space"])
+def test_the_zero_shot_block_is_its_files(name):
+    """benchmarks/agnostic_report.py's blocks: each table rebuilt from the committed evaluation files, each
+    policy evaluated on the validation arms with validation targets and on the test arms with test targets
+    (a policy only chosen among, on validation alone: that block only)."""
     import sys
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from agnostic_report import PASSES, table
 
-    assert block(AGNOSTIC.name) == (AGNOSTIC / "table.md").read_text().rstrip("\n") == table(AGNOSTIC).rstrip("\n")
-    for run in sorted(p for p in AGNOSTIC.iterdir() if p.is_dir()):
+    out = ROOT / "results" / name
+    assert block(name) == (out / "table.md").read_text().rstrip("\n") == table(out).rstrip("\n")
+    if (out / "validation.md").is_file():
+        assert block(f"{name}_validation") == (out / "validation.md").read_text().rstrip("\n")
+        assert block(f"{name}_validation") == table(out, ("validation",)).rstrip("\n")
+    for run in sorted(p for p in out.iterdir() if p.is_dir()):
+        assert (run / "validation.json").is_file(), run.name
         for targets, arms in PASSES.items():
+            if not (run / f"{targets}.json").is_file():
+                continue
             doc = json.loads((run / f"{targets}.json").read_text())
             assert doc["targets"] == targets and set(doc["robots"]) == set(arms), (run.name, targets)
             assert all(r["seen"] == (a in doc["trained_on"]) for a, r in doc["robots"].items())

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 import robots
+from agents.actors import AGNOSTIC_ACTORS
 from agents.checkpoint import CHECKPOINT_NAME, load_checkpoint
 from structprior.errors import StructPriorError
 from tests.conftest import one_line_error
@@ -26,7 +27,8 @@ def cache(tmp_path, monkeypatch):
 
 def test_the_shipped_file_is_an_actor_alone_that_unpacks_with_this_machines_arms(cache):
     assert P.FILE.stat().st_size < 5 * 2**20  # "a few MB"
-    shipped = load_checkpoint(P.FILE, actor="ugt")  # digest and finite values checked
+    shipped = load_checkpoint(P.FILE)  # digest and finite values checked
+    assert shipped["config"]["actor"] in AGNOSTIC_ACTORS
     assert set(shipped["agent"]) == {"actor"} and "buffer" not in shipped and shipped["config"]["robot_spec"] is None
     info = shipped["pretrained"]
     assert info["registered"] and set(info["registered"]) <= set(robots.names()) <= set(info["trained_on"])
@@ -44,10 +46,10 @@ def test_the_shipped_file_is_an_actor_alone_that_unpacks_with_this_machines_arms
 def test_evaluate_pretrained_tracks_a_training_arm_and_runs_zero_shot_on_another(cache, capsys):
     assert evaluate_main(["pretrained", "--robot", "iiwa,so101", "--episodes", "1"]) == 0
     out = json.loads((P.pretrained_run() / "evaluation.json").read_text())
-    iiwa, so101 = out["robots"]["iiwa"], out["robots"]["so101"]
+    iiwa, so101, kind = out["robots"]["iiwa"], out["robots"]["so101"], out["actor"]
     assert iiwa["seen"] and not so101["seen"] and "zero-shot" in capsys.readouterr().out
-    assert iiwa["metrics"]["ugt"]["rmse"]["mean"] < 0.02  # an untrained or damaged actor misses by decimetres
-    assert 0 <= so101["metrics"]["ugt"]["rmse"]["mean"] < 1.0
+    assert iiwa["metrics"][kind]["rmse"]["mean"] < 0.02  # an untrained or damaged actor misses by decimetres
+    assert 0 <= so101["metrics"][kind]["rmse"]["mean"] < 1.0
 
 
 def test_train_init_from_pretrained_starts_a_new_arm_from_its_actor(cache, tmp_path):
@@ -59,7 +61,7 @@ def test_train_init_from_pretrained_starts_a_new_arm_from_its_actor(cache, tmp_p
     assert train_main(argv) == 0
     src = load_checkpoint(P.pretrained_run())
     cfg = json.loads((out / "config.json").read_text())
-    assert cfg["actor"] == "ugt" and cfg["init_from"]["sha256"] == src["digest"]["sha256"]
+    assert cfg["actor"] == src["config"]["actor"] and cfg["init_from"]["sha256"] == src["digest"]["sha256"]
     assert "critic" not in cfg["init_from"]  # the file ships no critic to start
     mine = load_checkpoint(out)["agent"]["actor"]
     assert all(torch.equal(mine[k], v) for k, v in src["agent"]["actor"].items())
@@ -86,3 +88,12 @@ def test_refusals_are_one_line(cache, tmp_path, capsys, monkeypatch):
     tampered.write_bytes(P.FILE.read_bytes()[:-200])
     monkeypatch.setattr(P, "FILE", tampered)
     assert "is damaged" in one_line_error(capsys, evaluate_main, ["pretrained", "--episodes", "1"])
+
+
+def test_ship_refuses_a_single_arm_actor_in_one_line(tmp_path, capsys):
+    run = tmp_path / "gt"
+    argv = ["--robot", "iiwa", "--preset", "quick", "--task", "tracking", "--steps", "50", "--warmup", "50",
+            "--eval-episodes", "1", "--device", "cpu", "--out", str(run)]  # fmt: skip
+    assert train_main(argv) == 0
+    err = one_line_error(capsys, P.main, ["ship", str(run), "--out", str(tmp_path / "x.pt")])
+    assert "actor 'gt'" in err and "robot-agnostic" in err and not (tmp_path / "x.pt").exists()

@@ -1,17 +1,18 @@
 """``pretrained``: the robot-agnostic GT that ships with structprior (issue 29, item 1).
 
-``robots/pretrained/ugt.pt`` is a checkpoint that holds the actor alone (no critic, replay buffer or
-optimiser state; ~1.6 MB), trained by recipe C (iiwa, Panda, UR5 and 12 generated arms; its training
-config and results: results/agnostic_zero_shot/, RESULTS.md). A run's robot specs pin URDF paths of
-the machine that trained it, so the shipped file names its registered training arms instead, and the
-first use writes a run directory with this machine's specs into the user cache
+``robots/pretrained/ugt_task.pt`` is a checkpoint that holds the actor alone (no critic, replay buffer
+or optimiser state; ~1.7 MB): a ``ugt-task`` policy (the hand commanded through each arm's Jacobian)
+trained by recipe C for 100k steps (iiwa, Panda, UR5 and 12 generated arms, seeds 11/11), the best of
+five seeds on the validation arms (its config and results: results/agnostic_task_space/, RESULTS.md).
+A run's robot specs pin URDF paths of the machine that trained it, so the shipped file names its
+registered training arms instead, and the first use writes a run directory with this machine's specs into the user cache
 (``$XDG_CACHE_HOME/structprior/pretrained/<digest>/``, else ``~/.cache/…``), which ``evaluate``,
 ``train --init-from`` and ``structprior export`` then read like any run:
 
     evaluate pretrained --robot my_arm.urdf
     train --init-from pretrained --robot my_arm.urdf --minutes 1
 
-    python -m tools.pretrained ship RUN_DIR      # make robots/pretrained/ugt.pt from a trained ugt run
+    python -m tools.pretrained ship RUN_DIR      # the pretrained file from a trained ugt or ugt-task run
 """
 
 from __future__ import annotations
@@ -23,14 +24,24 @@ import sys
 from pathlib import Path
 
 import robots
+from agents.actors import AGNOSTIC_ACTORS
 from agents.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
 from structprior.errors import StructPriorError
 from structprior.files import atomic_write_text
 from tools.common import run_cli
 
 NAME = "pretrained"  # the word evaluate, train --init-from and export take in place of a run directory
-FILE = Path(robots.__file__).resolve().parent / "pretrained" / "ugt.pt"
+FILE = Path(robots.__file__).resolve().parent / "pretrained" / "ugt_task.pt"
 KEEP = ("prior", "layout", "a_max", "step")  # of a run's checkpoint: what an actor needs besides its config
+
+
+def load_agnostic(path: Path) -> dict:
+    """A checkpoint of a robot-agnostic actor (ugt, ugt-task), checked; any other actor refused."""
+    ck = load_checkpoint(path)
+    if ck["config"]["actor"] not in AGNOSTIC_ACTORS:
+        raise StructPriorError(f"{path} is a checkpoint of actor '{ck['config']['actor']}', which serves one arm; "
+                               f"ship a run of a robot-agnostic actor ({', '.join(AGNOSTIC_ACTORS)})")  # fmt: skip
+    return ck
 
 
 def cache_root() -> Path:
@@ -39,9 +50,9 @@ def cache_root() -> Path:
 
 
 def ship(run: Path, out: Path = FILE) -> dict:
-    """The actor of a trained ``ugt`` run as the package's pretrained file: its registered training
-    arms by name (any other arm it trained on, by name only, in ``pretrained.trained_on``)."""
-    ck = load_checkpoint(run, actor="ugt")
+    """The actor of a trained robot-agnostic run as the package's pretrained file: its registered
+    training arms by name (any other arm it trained on, by name only, in ``pretrained.trained_on``)."""
+    ck = load_agnostic(run)
     specs = ck["config"]["robot_spec"]
     names = [s["name"] for s in (specs if isinstance(specs, list) else [specs])]
     registered = [n for n in names if n in robots.names()]
@@ -61,7 +72,7 @@ def pretrained_run(path: Path | None = None) -> Path:
     path = FILE if path is None else path
     if not path.is_file():
         raise StructPriorError(f"the pretrained policy is not installed ({path} is missing); reinstall structprior")
-    ck = load_checkpoint(path, actor="ugt")
+    ck = load_agnostic(path)
     info = ck.get("pretrained")
     if not isinstance(info, dict) or not isinstance(info.get("registered"), list) or not info["registered"]:
         raise StructPriorError(f"{path} is not a pretrained policy (no list of registered training arms)")
@@ -87,7 +98,7 @@ def resolve_run(arg: str) -> str:
 def _main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="pretrained", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
-    s = sub.add_parser("ship", help="make the package's pretrained file from a trained ugt run")
+    s = sub.add_parser("ship", help="make the package's pretrained file from a trained ugt or ugt-task run")
     s.add_argument("run", type=Path)
     s.add_argument("--out", type=Path, default=FILE)
     sub.add_parser("where", help="unpack the shipped policy and print its run directory")
