@@ -130,9 +130,24 @@ def resolved_rate(J: torch.Tensor, v: torch.Tensor, null: torch.Tensor, damping:
 
     J (B, 3, M) m/rad (a padded joint's column is zero, so its q̇ is q̇₀'s, which callers zero), v
     (B, 3), null q̇₀ (B, M). Differentiable in all three; the damping keeps it bounded at singularities."""
-    JJt = J @ J.transpose(1, 2) + damping**2 * torch.eye(3, dtype=J.dtype, device=J.device)
+    inv = inverse_3x3(J @ J.transpose(1, 2) + damping**2 * torch.eye(3, dtype=J.dtype, device=J.device))
 
     def pinv(x: torch.Tensor) -> torch.Tensor:  # J⁺_λ x, x (B, 3)
-        return (J.transpose(1, 2) @ torch.linalg.solve(JJt, x[..., None])).squeeze(-1)
+        return (J.transpose(1, 2) @ (inv @ x[..., None])).squeeze(-1)
 
     return pinv(v) + null - pinv((J @ null[..., None]).squeeze(-1))
+
+
+def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return torch.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                        a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], dim=-1)  # fmt: skip
+
+
+def inverse_3x3(A: torch.Tensor) -> torch.Tensor:
+    """A⁻¹ of (B, 3, 3) by cofactors, [r₁×r₂ | r₂×r₀ | r₀×r₁] / det for rows r_i: plain arithmetic, so an
+    ONNX export of a task-space actor works (torch.linalg.solve and inv have no ONNX op). For the
+    damped JJᵀ + λ²I, symmetric with det ≥ λ⁶, it is as exact as a solve."""
+    r0, r1, r2 = A[..., 0, :], A[..., 1, :], A[..., 2, :]
+    c0, c1, c2 = _cross(r1, r2), _cross(r2, r0), _cross(r0, r1)
+    det = (r0 * c0).sum(-1)
+    return torch.stack([c0, c1, c2], dim=-1) / det[..., None, None]

@@ -36,8 +36,8 @@ def deployed(kind: str, robot: str) -> tuple[DeployedActor, dict]:
     spec = robots.resolve(robot)
     prior = spec_chain_and_prior(spec)[1]
     layout, a_max = observation_layout(TASK, prior.n), float(spec.velocity_bound)
-    if kind == "ugt":
-        actor = make_actor("ugt", None, NetConfig(), 1.0, universal_layout())
+    if kind in ("ugt", "ugt-task"):
+        actor = make_actor(kind, None, NetConfig(), 1.0, universal_layout())
         module = DeployedActor(actor, RobotTable(prior, layout, a_max, TorchArm(spec.urdf, spec.base, spec.ee)))
     else:
         module = DeployedActor(make_actor(kind, prior, NetConfig(), a_max, layout))
@@ -70,7 +70,7 @@ def files(tmp_path_factory):
     """Every actor kind exported once (ugt for a zero-shot arm, UR3), with its torch module."""
     root = tmp_path_factory.mktemp("policies")
     out = {}
-    for kind, robot in (("mlp", "iiwa"), ("gnn", "iiwa"), ("transformer", "iiwa"), ("gt", "iiwa"), ("ugt", "ur3")):
+    for kind, robot in (("mlp", "iiwa"), ("gnn", "iiwa"), ("transformer", "iiwa"), ("gt", "iiwa"), ("ugt", "ur3"), ("ugt-task", "ur3")):
         module, meta = deployed(kind, robot)
         path = root / f"{kind}.onnx"
         export_onnx(module, meta_dim(meta), meta, path)
@@ -82,7 +82,7 @@ def meta_dim(meta: dict) -> int:
     return sum(f["size"] for f in meta["layout"]["fields"])
 
 
-@pytest.mark.parametrize("kind", ["mlp", "gnn", "transformer", "gt", "ugt"])
+@pytest.mark.parametrize("kind", ["mlp", "gnn", "transformer", "gt", "ugt", "ugt-task"])
 def test_the_file_acts_as_the_torch_actor_on_random_and_recorded_observations(files, kind):
     module, meta, path, robot = files[kind]
     policy = load(path)

@@ -14,7 +14,7 @@ from envs.evaluation import evaluate_policy
 from envs.task import make_task, observation_layout
 from envs.tracking_env import TrackingEnv
 from structprior.torch_kinematics import TorchArm
-from structprior.universal import MAX_JOINTS, RobotTable, resolved_rate, universal_layout
+from structprior.universal import MAX_JOINTS, RobotTable, inverse_3x3, resolved_rate, universal_layout
 from tools.common import resolve_robots, spec_chain_and_prior
 
 TRACKING = make_task("tracking")
@@ -58,6 +58,15 @@ def test_resolved_rate_moves_the_hand_at_v_and_its_null_term_not_at_all():
     Js = col[None, :, None].expand(1, 3, 7).clone()
     out = resolved_rate(Js, torch.tensor([[0.0, 1.0, 0.0]], dtype=torch.float64), torch.zeros(1, 7, dtype=torch.float64))
     assert float(out.norm()) <= 1.0 / (2 * 0.05) + 1e-9
+
+
+def test_inverse_3x3_is_the_inverse():
+    g = torch.Generator().manual_seed(1)
+    J = torch.randn(6, 3, 7, generator=g, dtype=torch.float64)
+    A = J @ J.transpose(1, 2) + 0.05**2 * torch.eye(3, dtype=torch.float64)
+    assert torch.allclose(inverse_3x3(A), torch.linalg.inv(A), atol=1e-10)
+    eye = torch.eye(3, dtype=torch.float64).expand(6, 3, 3)
+    assert torch.allclose(A @ inverse_3x3(A), eye, atol=1e-10) and torch.allclose(inverse_3x3(A) @ A, eye, atol=1e-10)
 
 
 def set_gain_actor():
