@@ -304,8 +304,8 @@ class TaskSpaceUGTActor(UniversalGTActor):
     Same encoder as ``ugt``; two heads read its features f. The hand head maps [mean_j f_j ‖
     (g − p_ee) / reach ‖ ref_err / (5 cm · reach)] to a hand velocity v = reach V_HAND tanh(c) + k ref_err
     (m/s; k = 100 κ a learned feedback gain in 1/s, κ init 0) — in units of the arm's reach, so an arm
-    at another scale gets the same command scaled, as DLS's would be — and the per-joint head gives a null-space motion q̇₀ = a_max
-    tanh(u_i) (its last layer init 0: training starts from pure hand control). Each arm's Jacobian —
+    at another scale gets the same command scaled, as DLS's would be — and the per-joint head gives a
+    null-space motion q̇₀ = a_max tanh(u_i) (its last layer init 0: training starts from pure hand control). Each arm's Jacobian —
     the observation's j_i times its reach — maps them to joints, q̇ = J⁺_λ v + (I − J⁺_λ J) q̇₀
     (:func:`~structprior.universal.resolved_rate`), and ã = q̇ / a_max is scaled down as a whole when
     a joint would pass a_max, so the hand keeps its direction. What the network learns — where the
