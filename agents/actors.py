@@ -289,13 +289,18 @@ class UniversalGTActor(FusedGraphTransformer):
         f = self.fuse(h, z)
         return (f, maps) if return_attention else f
 
-    def preact(self, s: torch.Tensor) -> torch.Tensor:
-        f = self.encode(s)
-        mask = self.layout.get(s, "mask")
-        ctx = (f * mask[..., None]).sum(1) / mask.sum(1, keepdim=True).clamp_min(1.0)
-        u = self.head(torch.cat([f, ctx[:, None].expand_as(f)], dim=-1)).squeeze(-1)
-        return u * mask  # padding: u = 0, a = 0
+    @staticmethod
+    def context(f: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """mean_j f_j over the real joints (B, d)."""
+        return (f * mask[..., None]).sum(1) / mask.sum(1, keepdim=True).clamp_min(1.0)
 
+    def joint_head(self, f: torch.Tensor, ctx: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """u_i of the shared per-joint head on [f_i ‖ ctx]; padding 0."""
+        return self.head(torch.cat([f, ctx[:, None].expand_as(f)], dim=-1)).squeeze(-1) * mask
+
+    def preact(self, s: torch.Tensor) -> torch.Tensor:
+        f, mask = self.encode(s), self.layout.get(s, "mask")
+        return self.joint_head(f, self.context(f, mask), mask)  # padding: u = 0, a = 0
 
 
 class TaskSpaceUGTActor(UniversalGTActor):
@@ -315,9 +320,8 @@ class TaskSpaceUGTActor(UniversalGTActor):
 
     kind = "ugt-task"
     V_HAND = 0.25  # reach/s: the hand head's range (the task's reference moves at ≤ ~0.1 reach/s)
-    # 1/s per unit κ. Adam moves κ by about its learning rate per update (SHAC: 5e-4, decaying), and a
-    # 400k-step run has ~420 updates: at 10 the gain stayed at 0.15/s after 100k steps; at 100, DLS's
-    # 8/s is ~160 updates from κ = 0
+    # 1/s per unit κ: Adam moves κ by ~its learning rate (5e-4) per update, a 400k-step run has ~420
+    # updates; at 10 the gain stayed at 0.15/s after 100k steps, at 100 DLS's 8/s is ~160 updates away
     GAIN_SCALE = 100.0
 
     def __init__(self, prior: StructuralPrior | None, net: NetConfig, a_max: float, layout: ObsLayout):
@@ -333,10 +337,10 @@ class TaskSpaceUGTActor(UniversalGTActor):
         x, mask, _, _ = self.unpack(s)
         hand = self.layout.get(s, "hand")
         to_goal, ref_err, reach, a_max = hand[:, :3], hand[:, 3:6], hand[:, 6:7], hand[:, 7:8]
-        ctx = (f * mask[..., None]).sum(1) / mask.sum(1, keepdim=True).clamp_min(1.0)
+        ctx = self.context(f, mask)
         c = self.hand_head(torch.cat([ctx, to_goal / reach, ref_err / (0.05 * reach)], dim=-1))
         v = reach * self.V_HAND * torch.tanh(c) + self.GAIN_SCALE * self.kappa * ref_err
-        u = self.head(torch.cat([f, ctx[:, None].expand_as(f)], dim=-1)).squeeze(-1) * mask
+        u = self.joint_head(f, ctx, mask)
         J = (x[..., RAW_DIM : RAW_DIM + 3] * reach[..., None] * mask[..., None]).transpose(1, 2)  # (B, 3, M) m/rad
         a = resolved_rate(J, v, a_max * torch.tanh(u)) / a_max
         return a / a.abs().amax(-1, keepdim=True).clamp_min(1.0)
