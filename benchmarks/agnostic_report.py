@@ -39,15 +39,17 @@ PASSES = {"validation": (*SEEN, *robots.VALIDATION_ARMS), "test": robots.TEST_AR
 TRACKED_ARM = 0.9  # an arm counts as tracked when ≥ 90 % of its episodes are (strict criterion)
 
 
-def evaluate_run(run: Path, out: Path, episodes: int, passes: tuple[str, ...] = tuple(PASSES)) -> None:
-    """The passes of one policy; their evaluation.json files copied to ``out/<run's parent>/``."""
+def evaluate_run(run: Path, out: Path, episodes: int, passes: tuple[str, ...] = tuple(PASSES),
+                 followable: bool = False) -> None:  # fmt: skip
+    """The passes of one policy; their evaluation.json files copied to ``out/<run's parent>/``;
+    ``followable``: on references the arm can follow (evaluate --followable), whatever the run trained on."""
     dest = out / run.parent.name
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(run / "config.json", dest / "config.json")
     for targets in passes:
         arms = PASSES[targets]
         cmd = [sys.executable, "-m", "tools.evaluate", str(run), "--episodes", str(episodes), "--targets", targets,
-               "--robot", ",".join(arms)]  # fmt: skip
+               "--robot", ",".join(arms), *(["--followable"] if followable else [])]  # fmt: skip
         if subprocess.run(cmd, cwd=ROOT).returncode:  # evaluate has said why, in one line
             raise StructPriorError(f"evaluating {run} on the {targets} arms failed (above); nothing of it was kept")
         shutil.copyfile(run / "evaluation.json", dest / f"{targets}.json")
@@ -102,6 +104,8 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--passes", nargs="+", choices=tuple(PASSES), default=tuple(PASSES),
                     help="which passes to run: validation alone to choose among recipes (the test arms stay "
                          "unseen), test alone for the final report of the chosen one")
+    ap.add_argument("--followable", action="store_true", help="evaluate on references the arm can follow "
+                    "(evaluate --followable; DLS tracks all of them)")
     ap.add_argument("--aggregate-only", action="store_true", help="rebuild the table from OUT alone")
     ap.add_argument("--record", action="store_true",
                     help="write the table into RESULTS.md's block named as OUT (OUT_validation for --passes validation)")
@@ -111,7 +115,7 @@ def _main(argv: list[str] | None = None) -> int:
         if not args.runs:
             raise StructPriorError("give the run directories to evaluate, or --aggregate-only")
         for run in args.runs:
-            evaluate_run(run.resolve(), args.out, args.episodes, passes)
+            evaluate_run(run.resolve(), args.out, args.episodes, passes, args.followable)
     text = table(args.out, passes)
     print(text)
     both = passes == tuple(PASSES)

@@ -45,7 +45,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 import robots
 from envs import inputs as I
 from envs import task as T
-from envs.trajectory import PathSource
+from envs.trajectory import PathSource, plain_line
 from envs.task import TaskConfig
 from structprior.chain import extract_chain
 from structprior.errors import StructPriorError
@@ -91,12 +91,12 @@ class KinematicTrackingVectorEnv(VectorEnv):
         self.home_ee = self.fk(self.home[None])[0]
         self.a_max = float(s.velocity_bound)
         self.paths, self.path = None, None  # the line p_0 → goal; else a PathSource and (E, T+1, 3) paths
-        if (self.cfg.trajectory, self.cfg.timing) != ("line", "constant"):
-            from envs.tracking_env import _reach
+        if not plain_line(self.cfg):
+            from envs.tracking_env import _reach, first_joint
             from structprior.kinematics import PinocchioArm
 
             self.paths = PathSource(self.cfg, PinocchioArm(str(s.urdf), chain), chain.lower, chain.upper, self.a_max,
-                                    _reach(chain), chain.origins[0], np.asarray(s.home, dtype=float))  # fmt: skip
+                                    _reach(chain), first_joint(s, chain), np.asarray(s.home, dtype=float))  # fmt: skip
             self.cfg = replace(self.cfg, **self.paths.horizon())
             self.home = torch.tensor(self.paths.start, **t)
         self.single_action_space = gym.spaces.Box(-self.a_max, self.a_max, (self.n,), dtype=np.float32)

@@ -73,6 +73,9 @@ class TaskConfig:
     # spline), or a user's CSV/NPY file of t, x, y, z rows; the paper's task is the line only
     trajectory: str = rule("line", "trajectory")
     timing: str = rule("constant", "timing")  # the timing law along the path: constant speed or min_jerk
+    # draw only references the arm can follow: each episode's path, the line included, must pass the
+    # kinematic DLS run of envs.trajectory.check_followable (else it is redrawn); off: the paper's draw
+    followable: bool = rule(False, "bool")
     preview: int = rule(0, "int", 0, 50)  # tracking: K reference points ahead in the observation (field preview)
     preview_stride: int = rule(4, "int", 1, 1000)  # control steps between preview points
 
@@ -87,9 +90,10 @@ class TaskConfig:
             raise StructPriorError(f"unknown task variant {_show(self.variant)}; known: {', '.join(VARIANT_FIELDS)}")
         for name, (kind, low, high) in FIELD_RULES.items():
             object.__setattr__(self, name, _check_field(name, getattr(self, name), kind, low, high))
-        if self.variant == "paper" and (self.trajectory, self.timing, self.preview) != ("line", "constant", 0):
-            raise StructPriorError("the paper task follows the paper's line at constant speed, with no preview; "
-                                   "use task tracking for other trajectories")  # fmt: skip
+        if self.variant == "paper" and (self.trajectory, self.timing, self.preview, self.followable) != (
+            "line", "constant", 0, False):  # fmt: skip
+            raise StructPriorError("the paper task follows the paper's line at constant speed, with no preview nor "
+                                   "followability check; use task tracking for other trajectories")  # fmt: skip
         return self
 
     @property

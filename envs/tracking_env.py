@@ -50,6 +50,7 @@ from envs.trajectory import PathSource
 from structprior.chain import Chain, extract_chain
 from structprior.errors import StructPriorError
 from structprior.kinematics import PinocchioArm
+from structprior.torch_kinematics import base_pose
 
 
 class TrackingEnv(gym.Env):
@@ -80,8 +81,9 @@ class TrackingEnv(gym.Env):
         self.box_low, self.box_high = _check_box(s)
         self.home_ee = self.kin.fk(self.home)
         self.reach = _reach(self.chain)
+        self.first_joint = first_joint(s, self.chain)
         self.paths = PathSource(self.cfg, self.kin, self.lower, self.upper, self.a_max, self.reach,
-                                self.chain.origins[0], self.home)  # fmt: skip
+                                self.first_joint, self.home)  # fmt: skip
         if self.paths.horizon():  # a user's file: its duration is the episode's
             self.cfg = replace(self.cfg, **self.paths.horizon())
         self.path = None  # the episode's reference p_ref(0…T), None for the paper's line p_0 → goal
@@ -152,7 +154,7 @@ class TrackingEnv(gym.Env):
 
     def _check_goal(self, value) -> np.ndarray:
         g = I.goal_point(value)
-        d = float(np.linalg.norm(g - self.chain.origins[0]))
+        d = float(np.linalg.norm(g - self.first_joint))
         if d > self.reach + 1e-6:
             raise StructPriorError(
                 f"goal {_fmt(g)} is {d:.3g} m from the first joint of robot '{self.spec_robot.name}', beyond its "
@@ -172,7 +174,7 @@ class TrackingEnv(gym.Env):
             raise StructPriorError(f"reference_start must be 'start' or 'home', got {I.show(ref_start)}")
         super().reset(seed=seed)
         rng = self.np_random
-        if goal is not None and not self.paths.plain_line:
+        if goal is not None and self.paths.families != ("line",):
             raise StructPriorError("the goal option sets the end of the line; this env's trajectory is "
                                    f"{self.cfg.trajectory!r} (its path sets the goal)")  # fmt: skip
         start = self.paths.start  # home, or the IK pose of a user's path's first point
@@ -195,7 +197,13 @@ class TrackingEnv(gym.Env):
         self.a_prev = np.zeros(self.n)
         q, qd, p = self._read()
         self.p0 = p.copy() if home_ee is None else home_ee
-        self.path = self.paths.sample(rng, self.p0, q0, lambda k: np.array([self._sample_target(rng) for _ in range(k)]))
+        if goal is None:
+            self.path = self.paths.sample(
+                rng, self.p0, q0, lambda k: np.array([self._sample_target(rng) for _ in range(k)])
+            )
+        else:  # the given goal's line; checked when the task draws only followable ones
+            self._ended = "the last reset was refused"
+            self.path = self.paths.line(self.p0, q0, goal)
         if self.path is not None:
             self.goal = self.path[-1].copy()
         self._ended = None
@@ -258,6 +266,13 @@ def _reach(chain: Chain) -> float:
     offsets are rigid for revolute joints (triangle inequality), and a prismatic joint adds its travel."""
     slide = sum(j.upper - j.lower for j in chain.joints if j.type == "prismatic")
     return float(chain.link_lengths.sum() + slide)
+
+
+def first_joint(spec: robots.RobotSpec, chain: Chain) -> np.ndarray:
+    """The first joint's origin in the URDF root frame, where p_ee, goals and paths live; chain.origins
+    are in the chain's base frame, which is not the root's for an arm on a torso (TIAGo's)."""
+    R, t = base_pose(spec.urdf, chain.base)
+    return R.numpy() @ chain.origins[0] + t.numpy()
 
 
 def _fmt(v) -> str:

@@ -56,6 +56,12 @@ def is_file(spec: str) -> bool:
     return Path(spec).suffix.lower() in FILE_SUFFIXES
 
 
+def plain_line(cfg) -> bool:
+    """The task's reference is the paper's unchecked line p_0 → g at constant speed (no path is drawn)."""
+    return (not is_file(cfg.trajectory) and families(cfg.trajectory) == ("line",) and cfg.timing == "constant"
+            and not cfg.followable)  # fmt: skip
+
+
 # --- shapes: s ∈ [0, 1] → points (m) --------------------------------------------------------------
 def _plane(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Two orthonormal vectors of a random plane."""
@@ -248,14 +254,14 @@ class PathSource:
 
     ``arm``: kin (fk, jacobian), lower, upper, a_max, reach, base (the first joint's origin), home."""
 
-    MAX_TRIES = 20
+    MAX_TRIES = 100  # draws before giving up; a small arm may follow only ~1 in 7 of its random lines
 
     def __init__(self, cfg, kin, lower, upper, a_max: float, reach: float, base, home):
         self.cfg, self.kin, self.lower, self.upper = cfg, kin, lower, upper
         self.a_max, self.reach, self.base, self.home = a_max, reach, np.asarray(base, dtype=float), home
         self.file = read_path_file(cfg.trajectory, cfg.control_dt) if is_file(cfg.trajectory) else None
         self.families = None if self.file is not None else families(cfg.trajectory)
-        self.plain_line = self.families == ("line",) and cfg.timing == "constant"
+        self.plain_line = plain_line(cfg)
         self.start = np.asarray(home, dtype=float)
         if self.file is not None:  # the episode starts on the path: the arm at an IK pose of its first point
             self.start, err = solve_ik(kin, home, self.file[0], lower, upper)
@@ -272,6 +278,14 @@ class PathSource:
     def check(self, path: np.ndarray, q0) -> None:
         check_followable(path, self.kin, q0, self.lower, self.upper, self.a_max, self.cfg.control_dt, self.reach,
                          self.base)  # fmt: skip
+
+    def line(self, p0: np.ndarray, q0: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+        """The episode's path to a given goal: None for the plain line, else the line, checked."""
+        if self.plain_line:
+            return None
+        path = line_path(p0, goal, self.cfg.reference_horizon, self.cfg.timing)
+        self.check(path, q0)
+        return path
 
     def sample(self, rng: np.random.Generator, p0: np.ndarray, q0: np.ndarray, targets) -> np.ndarray | None:
         """The episode's path from p0 (the arm at q0), or None for the plain line."""

@@ -247,13 +247,15 @@ def log_test_use(command: list[str], **what) -> None:
         raise StructPriorError(f"cannot log this test-set use in {TEST_LOG} ({exc.strerror}); fix that first") from None
 
 
-def with_trajectory(task, trajectory: str | None):
+def with_trajectory(task, trajectory: str | None, followable: bool = False):
     """``task`` (a TaskConfig; None: the tracking task) following ``trajectory`` (--trajectory: families or a
-    CSV/NPY file, envs.trajectory), or ``task`` itself when none is given. Checked: one line if bad."""
+    CSV/NPY file, envs.trajectory) and, with ``followable`` (--followable), drawing only references the arm
+    can follow; ``task`` itself when neither is given. Checked: one line if bad."""
     from dataclasses import replace
 
     from envs import make_task
 
-    if trajectory is None:
+    if trajectory is None and not followable:
         return task
-    return replace(task if task is not None else make_task("tracking"), trajectory=trajectory)
+    task = task if task is not None else make_task("tracking")
+    return replace(task, trajectory=trajectory or task.trajectory, followable=followable or task.followable)

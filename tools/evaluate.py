@@ -51,7 +51,7 @@ def load_policy(path: str) -> tuple[ActorPolicy, RunConfig, dict]:
 def evaluate_dls(args) -> int:
     """`evaluate dls --robot R`: the reference controller's table (and stability study) alone."""
     env = TrackingEnv(robots.resolve(args.robot or "iiwa", **({"ee": args.ee} if args.ee else {})),
-                      with_trajectory(None, args.trajectory))  # fmt: skip
+                      with_trajectory(None, args.trajectory, args.followable))  # fmt: skip
     dls = DLSController.for_env(env)
     summary = {"dls": evaluate_policy(env, dls, args.episodes, seed0=seed0(args))[0]}
     print(f"dls on {env.spec_robot.name}, {args.episodes} {args.targets} episodes")
@@ -79,6 +79,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--trajectory", metavar="FAMILY[,FAMILY…]|FILE", help="the reference to follow instead of the "
                    "run's: line, arc, figure8, spline (sampled per episode) or a CSV/NPY file of t, x, y, z rows "
                    "(s, m, base frame)")  # fmt: skip
+    p.add_argument("--followable", action="store_true", help="draw only references the arm can follow (task."
+                   "followable: a kinematic DLS run checks each; lines no controller can track are redrawn)")
     p.add_argument("--stability", action="store_true", help="run the method §7 perturbation study too")
     p.add_argument(
         "--threads", type=int, help="torch CPU threads (default: 1 on machines with ≤ 2 cores, else torch's default)"
@@ -116,7 +118,8 @@ def _main(argv: list[str] | None = None) -> int:
             f"{args.run} is a policy of robot '{cfg.robot}'; actors are bound to their robot's joints, drop --robot"
             " (the robot-agnostic actor ugt runs on any arm)"
         )
-    env = TrackingEnv(robots.RobotSpec.from_dict(cfg.robot_spec), with_trajectory(cfg.task, args.trajectory))
+    task = with_trajectory(cfg.task, args.trajectory, args.followable)
+    env = TrackingEnv(robots.RobotSpec.from_dict(cfg.robot_spec), task)
     dls = DLSController.for_env(env)
     with torch.no_grad():
         results = {
@@ -158,7 +161,7 @@ def evaluate_file(args) -> int:
         raise StructPriorError(f"{args.run}: its robot or task metadata is unusable ({first_line(exc)})") from None
     if args.robot:
         spec = resolve_robots(args.robot)[0]
-    env = TrackingEnv(spec, with_trajectory(task, args.trajectory))
+    env = TrackingEnv(spec, with_trajectory(task, args.trajectory, args.followable))
     try:
         if env.layout.to_dict() != policy.layout.to_dict() or list(env.chain.names) != policy.joint_names:
             raise StructPriorError(f"{args.run} reads {policy.obs_dim} values for joints {policy.joint_names}; "
@@ -185,7 +188,7 @@ def evaluate_agnostic(args, policy: ActorPolicy, cfg: RunConfig, ck: dict, path)
     specs = resolve_robots(args.robot, **ee) if args.robot else [robots.RobotSpec.from_dict(d) for d in (
         cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec])]  # fmt: skip
     out = {"step": ck["step"], "actor": cfg.actor, "trained_on": trained, "episodes": args.episodes,
-           "targets": args.targets, "robots": {}}  # fmt: skip
+           "targets": args.targets, "followable": bool(args.followable or cfg.task.followable), "robots": {}}  # fmt: skip
     priors = {}
     for spec in specs:  # every arm checked before any is evaluated
         priors[spec.name] = prior = spec_chain_and_prior(spec, cfg.prior)[1]
@@ -194,7 +197,7 @@ def evaluate_agnostic(args, policy: ActorPolicy, cfg: RunConfig, ck: dict, path)
                                    f"{MAX_JOINTS}: leave it out")  # fmt: skip
     for spec in specs:
         prior = priors[spec.name]
-        env = TrackingEnv(spec, with_trajectory(cfg.task, args.trajectory))
+        env = TrackingEnv(spec, with_trajectory(cfg.task, args.trajectory, args.followable))
         try:
             arm = TorchArm(spec.urdf, spec.base, spec.ee)
             table = RobotTable(prior, env.layout, env.a_max, arm)
