@@ -72,7 +72,9 @@ def table(out: Path, passes: tuple[str, ...] = tuple(PASSES)) -> str:
         raise StructPriorError(f"{out} holds no policy's {' and '.join(passes)}.json; run this script on trained runs first")
     docs = {r.name: {t: json.loads((r / f"{t}.json").read_text()) for t in passes} for r in runs}
     head = ["arm", "set", "joints", *(f"{n}" for n in docs), "DLS"]
-    lines = [f"**Zero-shot, {EPISODES} episodes per arm: tracked / RMSE mm / max deviation mm**", "",
+    follow = all(d.get("followable", False) for doc in docs.values() for d in doc.values())
+    where = ", on lines each arm can follow (task.followable)" if follow else ""
+    lines = [f"**Zero-shot, {EPISODES} episodes per arm{where}: tracked / RMSE mm / max deviation mm**", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]  # fmt: skip
     tally = {t: {n: [] for n in [*docs, "DLS"]} for t in passes}
     for targets in passes:
@@ -93,6 +95,10 @@ def table(out: Path, passes: tuple[str, ...] = tuple(PASSES)) -> str:
         med = [f"{1000 * float(np.median([m['rmse']['mean'] for m in v])):.0f} mm" for v in rows.values()]
         lines.append(f"| {targets} arms tracked (≥ {TRACKED_ARM:.0%} of episodes) | | | " + " | ".join(cnt) + " |")
         lines.append(f"| {targets} arms, median RMSE | | | " + " | ".join(med) + " |")
+        pooled = [f"{float(np.mean([m['tracked']['mean'] for m in v])):.2f}" for v in rows.values()]
+        worst = [f"{1000 * max(m['rmse']['mean'] for m in v):.0f} mm" for v in rows.values()]
+        lines.append(f"| {targets} episodes tracked (all {targets} arms) | | | " + " | ".join(pooled) + " |")
+        lines.append(f"| {targets} arms, worst RMSE | | | " + " | ".join(worst) + " |")
     return "\n".join(lines) + "\n"
 
 
