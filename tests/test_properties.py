@@ -556,7 +556,7 @@ def task_configs(draw) -> TaskConfig:
     d = {name: draw(task_field(*rule)) for name, rule in FIELD_RULES.items()}
     variant = draw(st.sampled_from(list(VARIANT_FIELDS)))
     if variant == "paper":
-        d |= {"trajectory": "line", "timing": "constant", "preview": 0}
+        d |= {"trajectory": "line", "timing": "constant", "preview": 0, "followable": False}
     return TaskConfig(variant=variant, **d)
 
 
