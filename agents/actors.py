@@ -310,7 +310,7 @@ class TaskSpaceUGTActor(UniversalGTActor):
     (g − p_ee) / reach ‖ ref_err / (5 cm · reach)] to a hand velocity v = reach V_HAND tanh(c) + k ref_err
     (m/s; k = 100 κ a learned feedback gain in 1/s, κ init 0) — in units of the arm's reach, so an arm
     at another scale gets the same command scaled, as DLS's would be — and the per-joint head gives a
-    null-space motion q̇₀ = a_max tanh(u_i) (its last layer init 0: training starts from pure hand control). Each arm's Jacobian —
+    null-space motion q̇₀ = a_max tanh(u_i) (last layer init 0; net.null_space false: none). Each arm's Jacobian —
     the observation's j_i times its reach — maps them to joints, q̇ = J⁺_λ v + (I − J⁺_λ J) q̇₀
     (:func:`~structprior.universal.resolved_rate`), and ã = q̇ / a_max is scaled down as a whole when
     a joint would pass a_max, so the hand keeps its direction. What the network learns — where the
@@ -328,7 +328,7 @@ class TaskSpaceUGTActor(UniversalGTActor):
         super().__init__(prior, net, a_max, layout)
         layout.require("hand")
         self.hand_head = nn.Sequential(nn.Linear(net.d_model + 6, net.head_hidden), nn.ELU(), nn.Linear(net.head_hidden, 3))
-        self.kappa = nn.Parameter(torch.zeros(()))
+        self.kappa, self.null_space = nn.Parameter(torch.zeros(())), net.null_space
         nn.init.zeros_(self.head[-1].weight)
         nn.init.zeros_(self.head[-1].bias)
 
@@ -342,7 +342,7 @@ class TaskSpaceUGTActor(UniversalGTActor):
         v = reach * self.V_HAND * torch.tanh(c) + self.GAIN_SCALE * self.kappa * ref_err
         u = self.joint_head(f, ctx, mask)
         J = (x[..., RAW_DIM : RAW_DIM + 3] * reach[..., None] * mask[..., None]).transpose(1, 2)  # (B, 3, M) m/rad
-        a = resolved_rate(J, v, a_max * torch.tanh(u)) / a_max
+        a = resolved_rate(J, v, a_max * torch.tanh(u) if self.null_space else torch.zeros_like(u)) / a_max
         return a / a.abs().amax(-1, keepdim=True).clamp_min(1.0)
 
     def preact(self, s: torch.Tensor) -> torch.Tensor:

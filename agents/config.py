@@ -128,6 +128,8 @@ class NetConfig:
     layers: int = setting(2, DEPTH)  # attention layers of the Transformer and GT actors
     head_hidden: int = setting(256, WIDTH)  # width of the action head after the attention layers
     critic_hidden: int = setting(256, WIDTH)  # width of TD3's twin Q critics
+    # ugt-task: add the per-joint head's null-space motion (I − J⁺J)q̇₀; false: q̇ = J⁺_λ v, the hand alone
+    null_space: bool = setting(True)
 
     def __post_init__(self):
         check_fields(self, "net.")

@@ -113,3 +113,26 @@ def test_task_space_actor_output_is_bounded_and_keeps_the_hand_direction():
     hand = (J @ a[0, :7, None]).squeeze()  # the hand still moves along +x, only slower
     assert float(hand[0]) > 0 and float(hand[1:].norm()) < 0.05 * float(hand[0])
     assert bool(torch.isfinite(actor.preact(tab.encode(s))).all())
+
+
+def test_without_null_space_motion_the_joints_move_only_to_move_the_hand():
+    """net.null_space false: q̇ = J⁺_λ v, in J's row space, whatever the per-joint head says; with it
+    on, the same (non-zero) head adds joint motion the hand does not see."""
+    spec = robots.get("iiwa")
+    tab = table(spec)
+    s = torch.zeros(3, tab.layout.dim)
+    s[:, tab.layout.slice("q")] = torch.tensor([0.3, 0.5, 0.2, -1.2, 0.1, 0.8, 0.0])
+    s[:, tab.layout.slice("ref_err")] = torch.tensor([[1.0, 0.0, 0.0], [0.0, -1.0, 0.5], [0.3, 0.3, 0.3]])
+    J = tab.arm.jacobian(s[:, tab.layout.slice("q")]).double()
+    pinv = J.transpose(1, 2) @ torch.linalg.inv(J @ J.transpose(1, 2))
+    out = {}
+    for on in (True, False):
+        torch.manual_seed(0)
+        net = NetConfig(d_model=32, ff_dim=32, head_hidden=32, gnn_hidden=16, null_space=on)
+        actor = make_actor("ugt-task", None, net, 1.0, universal_layout())
+        with torch.no_grad():
+            actor.kappa.fill_(8.0 / actor.GAIN_SCALE)
+            torch.nn.init.normal_(actor.head[-1].weight, std=0.5)  # a trained-looking null-space head
+            a = actor(tab.encode(s))[:, :7].double()
+        out[on] = (torch.eye(7, dtype=torch.float64) - pinv @ J) @ a[..., None]  # a's part J does not see
+    assert float(out[False].abs().max()) < 1e-4 < float(out[True].abs().max())
