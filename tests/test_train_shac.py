@@ -145,6 +145,15 @@ def test_init_from_an_unfit_run_is_refused_before_anything_is_written(tmp_path, 
     assert "--init-from cannot change" in err
 
 
+def test_init_from_takes_the_sources_networks(tmp_path):
+    """A source trained with other networks than the preset's (--set net.*) starts a run with no flags."""
+    src, out = tmp_path / "src", tmp_path / "ft"
+    assert train_main(["--actor", "mlp", "--device", "cpu", "--out", str(src), *SHAC, "--steps", "128",
+                       "--set", "net.mlp_hidden=32"]) == 0  # fmt: skip
+    assert train_main(["--init-from", str(src), "--device", "cpu", "--out", str(out), *SHAC, "--steps", "128"]) == 0
+    assert json.loads((out / "config.json").read_text())["net"]["mlp_hidden"] == 32
+
+
 def test_init_from_a_damaged_checkpoint_is_one_line(tmp_path, capsys):
     src = tmp_path / "src"
     assert train_main(["--actor", "mlp", "--device", "cpu", "--out", str(src), *SHAC, "--steps", "128"]) == 0

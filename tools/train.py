@@ -110,6 +110,8 @@ def new_config(args) -> RunConfig:
                       num_envs=args.num_envs, device=args.device or "auto", compile=args.compile,
                       overrides=over | sets, said=said)  # fmt: skip
     if source is not None:
+        if not any(key.startswith("net.") for key in sets):  # the source's networks, as its actor is
+            cfg = replace(cfg, net=source[0].net)
         cfg = replace(cfg, init_from=check_init_source(args.init_from, *source, cfg))
     return cfg
 
