@@ -75,6 +75,13 @@ def test_ship_round_trips_the_actor(cache, tmp_path):
     assert all(torch.equal(a["agent"]["actor"][k], v) for k, v in b["agent"]["actor"].items())
 
 
+def test_ship_can_drop_the_null_space_motion(cache, tmp_path):
+    again = tmp_path / "hand.pt"
+    P.ship(P.pretrained_run(), again, null_space=False)
+    assert load_checkpoint(again)["config"]["net"]["null_space"] is False
+    assert load_checkpoint(P.pretrained_run(again))["config"]["net"]["null_space"] is False
+
+
 def test_refusals_are_one_line(cache, tmp_path, capsys, monkeypatch):
     with pytest.raises(StructPriorError, match="is not installed"):
         P.pretrained_run(tmp_path / "nowhere.pt")

@@ -49,9 +49,10 @@ def cache_root() -> Path:
     return Path(base) / "structprior" / NAME
 
 
-def ship(run: Path, out: Path = FILE) -> dict:
+def ship(run: Path, out: Path = FILE, null_space: bool | None = None) -> dict:
     """The actor of a trained robot-agnostic run as the package's pretrained file: its registered
-    training arms by name (any other arm it trained on, by name only, in ``pretrained.trained_on``)."""
+    training arms by name (any other arm it trained on, by name only, in ``pretrained.trained_on``);
+    ``null_space``: set ``net.null_space`` (False: a ugt-task actor shipped without its null-space motion)."""
     ck = load_agnostic(run)
     specs = ck["config"]["robot_spec"]
     names = [s["name"] for s in (specs if isinstance(specs, list) else [specs])]
@@ -59,6 +60,8 @@ def ship(run: Path, out: Path = FILE) -> dict:
     if not registered:
         raise StructPriorError(f"{run} trained on no registered arm ({', '.join(names)}); ship a run that did")
     cfg = dict(ck["config"], robot=",".join(registered), robot_spec=None, init_from=None)
+    if null_space is not None:
+        cfg["net"] = dict(cfg["net"], null_space=null_space)
     payload = {k: ck[k] for k in KEEP} | {"config": cfg, "agent": {"actor": ck["agent"]["actor"]}}
     payload["pretrained"] = {"trained_on": names, "registered": registered, "source_sha256": ck["digest"]["sha256"]}
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -101,10 +104,12 @@ def _main(argv: list[str] | None = None) -> int:
     s = sub.add_parser("ship", help="make the package's pretrained file from a trained ugt or ugt-task run")
     s.add_argument("run", type=Path)
     s.add_argument("--out", type=Path, default=FILE)
+    s.add_argument("--no-null-space", action="store_true", help="ship a ugt-task actor without its null-space "
+                   "motion (net.null_space false; RESULTS.md agnostic_followable)")
     sub.add_parser("where", help="unpack the shipped policy and print its run directory")
     args = p.parse_args(argv)
     if args.cmd == "ship":
-        info = ship(args.run, args.out)
+        info = ship(args.run, args.out, False if args.no_null_space else None)
         print(f"wrote {args.out} ({args.out.stat().st_size / 2**20:.1f} MiB; trained on {len(info['trained_on'])} "
               f"arms, registered: {', '.join(info['registered'])})")
     else:
