@@ -145,13 +145,19 @@ def test_init_from_an_unfit_run_is_refused_before_anything_is_written(tmp_path, 
     assert "--init-from cannot change" in err
 
 
-def test_init_from_takes_the_sources_networks(tmp_path):
-    """A source trained with other networks than the preset's (--set net.*) starts a run with no flags."""
-    src, out = tmp_path / "src", tmp_path / "ft"
+def test_init_from_takes_the_sources_networks_and_task(tmp_path):
+    """A source trained with other networks and task settings than the preset's (--set net.*, task.*)
+    starts a run with no flags; --task given names the task afresh."""
+    src = tmp_path / "src"
     assert train_main(["--actor", "mlp", "--device", "cpu", "--out", str(src), *SHAC, "--steps", "128",
-                       "--set", "net.mlp_hidden=32"]) == 0  # fmt: skip
-    assert train_main(["--init-from", str(src), "--device", "cpu", "--out", str(out), *SHAC, "--steps", "128"]) == 0
-    assert json.loads((out / "config.json").read_text())["net"]["mlp_hidden"] == 32
+                       "--set", "net.mlp_hidden=32", "--set", "task.followable=true"]) == 0  # fmt: skip
+    bare = [a for a in SHAC if a not in ("--task", "tracking")]
+    for flags, followable in (([], True), (["--task", "tracking"], False)):
+        out = tmp_path / f"ft{len(flags)}"
+        assert train_main(["--init-from", str(src), "--device", "cpu", "--out", str(out), *bare, *flags,
+                           "--steps", "128"]) == 0  # fmt: skip
+        cfg = json.loads((out / "config.json").read_text())
+        assert cfg["net"]["mlp_hidden"] == 32 and cfg["task"]["followable"] is followable
 
 
 def test_init_from_a_damaged_checkpoint_is_one_line(tmp_path, capsys):

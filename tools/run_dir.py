@@ -100,7 +100,8 @@ def read_run_config(run_dir: Path) -> RunConfig:
 # --- --init-from: another run's actor as the start ----------------------------------------------------
 def init_source(args) -> tuple[RunConfig, dict]:
     """(config, checkpoint) of the run ``--init-from`` names, both checked; its actor and robot
-    become this run's unless --actor/--robot are given (and its networks unless --set net.* is)."""
+    become this run's unless --actor/--robot are given (its networks and task, in ``train``, unless
+    --set net.* / --task, --trajectory or --set task.* are)."""
     args.init_from = resolve_run(args.init_from)
     src = Path(args.init_from)
     if src.name == CHECKPOINT_NAME and src.is_file() and not src.is_symlink():  # RUN/checkpoint.pt: the run

@@ -112,6 +112,8 @@ def new_config(args) -> RunConfig:
     if source is not None:
         if not any(key.startswith("net.") for key in sets):  # the source's networks, as its actor is
             cfg = replace(cfg, net=source[0].net)
+        if args.task is None and args.trajectory is None and not any(key.startswith("task.") for key in sets):
+            cfg = replace(cfg, task=source[0].task)  # and its task: a fine-tune goes on with what it learned
         cfg = replace(cfg, init_from=check_init_source(args.init_from, *source, cfg))
     return cfg
 
