@@ -114,7 +114,7 @@ def test_every_tuned_learner_was_evaluated_on_one_clock(name):
     assert clocks and len(set(clocks.values())) == 1 and next(iter(clocks.values())).endswith(" s"), clocks
 
 
-@pytest.mark.parametrize("name", ["agnostic_zero_shot", "agnostic_task_space"])
+@pytest.mark.parametrize("name", ["agnostic_zero_shot", "agnostic_task_space", "agnostic_followable"])
 def test_the_zero_shot_block_is_its_files(name):
     """benchmarks/agnostic_report.py's blocks: each table rebuilt from the committed evaluation files, each
     policy evaluated on the validation arms with validation targets and on the test arms with test targets
