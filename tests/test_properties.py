@@ -569,7 +569,7 @@ def net_configs(draw) -> NetConfig:
     d_model = heads * draw(st.integers(1, 8192 // heads))  # d_model must be a multiple of heads
     depth = {"gnn_layers", "layers"}
     rest = {
-        f.name: draw(number(int, DEPTH if f.name in depth else WIDTH))
+        f.name: draw(st.booleans() if isinstance(f.default, bool) else number(int, DEPTH if f.name in depth else WIDTH))
         for f in fields(NetConfig)
         if f.name not in ("heads", "d_model")
     }
