@@ -177,6 +177,7 @@ class TrackingEnv(gym.Env):
         if goal is not None and self.paths.families != ("line",):
             raise StructPriorError("the goal option sets the end of the line; this env's trajectory is "
                                    f"{self.cfg.trajectory!r} (its path sets the goal)")  # fmt: skip
+        self._ended = "the last reset was refused"  # until it ends: a refused path leaves no episode running
         start = self.paths.start  # home, or the IK pose of a user's path's first point
         q0 = start + (rng.normal(0.0, sigma, self.n) if sigma > 0 else 0.0)
         q0 = np.clip(q0, self.lower, self.upper)
@@ -202,7 +203,6 @@ class TrackingEnv(gym.Env):
                 rng, self.p0, q0, lambda k: np.array([self._sample_target(rng) for _ in range(k)])
             )
         else:  # the given goal's line; checked when the task draws only followable ones
-            self._ended = "the last reset was refused"
             self.path = self.paths.line(self.p0, q0, goal)
         if self.path is not None:
             self.goal = self.path[-1].copy()

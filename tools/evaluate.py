@@ -187,8 +187,9 @@ def evaluate_agnostic(args, policy: ActorPolicy, cfg: RunConfig, ck: dict, path)
     ee = {"ee": args.ee} if args.ee else {}
     specs = resolve_robots(args.robot, **ee) if args.robot else [robots.RobotSpec.from_dict(d) for d in (
         cfg.robot_spec if isinstance(cfg.robot_spec, list) else [cfg.robot_spec])]  # fmt: skip
+    task = with_trajectory(cfg.task, args.trajectory, args.followable)
     out = {"step": ck["step"], "actor": cfg.actor, "trained_on": trained, "episodes": args.episodes,
-           "targets": args.targets, "followable": bool(args.followable or cfg.task.followable), "robots": {}}  # fmt: skip
+           "targets": args.targets, "followable": task.followable, "robots": {}}  # fmt: skip
     priors = {}
     for spec in specs:  # every arm checked before any is evaluated
         priors[spec.name] = prior = spec_chain_and_prior(spec, cfg.prior)[1]
@@ -197,7 +198,7 @@ def evaluate_agnostic(args, policy: ActorPolicy, cfg: RunConfig, ck: dict, path)
                                    f"{MAX_JOINTS}: leave it out")  # fmt: skip
     for spec in specs:
         prior = priors[spec.name]
-        env = TrackingEnv(spec, with_trajectory(cfg.task, args.trajectory, args.followable))
+        env = TrackingEnv(spec, task)
         try:
             arm = TorchArm(spec.urdf, spec.base, spec.ee)
             table = RobotTable(prior, env.layout, env.a_max, arm)
