@@ -308,7 +308,7 @@ class TaskSpaceUGTActor(UniversalGTActor):
 
     Same encoder as ``ugt``; two heads read its features f. The hand head maps [mean_j f_j ‖
     (g − p_ee) / reach ‖ ref_err / (5 cm · reach)] to a hand velocity v = reach V_HAND tanh(c) + k ref_err
-    (m/s; k = 100 κ a learned feedback gain in 1/s, κ init 0) — in units of the arm's reach, so an arm
+    (m/s; k = 100 κ a learned feedback gain in 1/s, from net.hand_gain) — in units of the arm's reach, so an arm
     at another scale gets the same command scaled, as DLS's would be — and the per-joint head gives a
     null-space motion q̇₀ = a_max tanh(u_i) (last layer init 0; net.null_space false: none). Each arm's Jacobian —
     the observation's j_i times its reach — maps them to joints, q̇ = J⁺_λ v + (I − J⁺_λ J) q̇₀
@@ -328,7 +328,7 @@ class TaskSpaceUGTActor(UniversalGTActor):
         super().__init__(prior, net, a_max, layout)
         layout.require("hand")
         self.hand_head = nn.Sequential(nn.Linear(net.d_model + 6, net.head_hidden), nn.ELU(), nn.Linear(net.head_hidden, 3))
-        self.kappa, self.null_space = nn.Parameter(torch.zeros(())), net.null_space
+        self.kappa, self.null_space = nn.Parameter(torch.tensor(net.hand_gain / self.GAIN_SCALE)), net.null_space
         nn.init.zeros_(self.head[-1].weight)
         nn.init.zeros_(self.head[-1].bias)
 

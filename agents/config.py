@@ -130,6 +130,9 @@ class NetConfig:
     critic_hidden: int = setting(256, WIDTH)  # width of TD3's twin Q critics
     # ugt-task: add the per-joint head's null-space motion (I − J⁺J)q̇₀; false: q̇ = J⁺_λ v, the hand alone
     null_space: bool = setting(True)
+    # ugt-task: the hand command's feedback gain k (1/s) at initialisation, learned from there; 0 as trained
+    # until stop 44 (SHAC then reached ~1.8/s in 100k steps, still rising); DLS's is 8
+    hand_gain: float = setting(0.0, Range(0, 1000))
 
     def __post_init__(self):
         check_fields(self, "net.")

@@ -70,16 +70,23 @@ def test_inverse_3x3_is_the_inverse():
 
 
 def set_gain_actor():
-    """A ugt-task actor with its hand head silenced and its feedback gain set to DLS's 8/s: pure
-    proportional hand control, no learning, so the map from hand to joints is all that is tested."""
+    """A ugt-task actor with its hand head silenced and its feedback gain started at DLS's 8/s
+    (net.hand_gain): pure proportional hand control, no learning, so the map from hand to joints is all
+    that is tested."""
     torch.manual_seed(0)
-    actor = make_actor("ugt-task", None, NetConfig(d_model=32, ff_dim=32, head_hidden=32, gnn_hidden=16), 1.0,
-                       universal_layout())  # fmt: skip
+    net = NetConfig(d_model=32, ff_dim=32, head_hidden=32, gnn_hidden=16, hand_gain=8.0)
+    actor = make_actor("ugt-task", None, net, 1.0, universal_layout())
     with torch.no_grad():
         actor.hand_head[-1].weight.zero_()
         actor.hand_head[-1].bias.zero_()
-        actor.kappa.fill_(8.0 / actor.GAIN_SCALE)
     return actor
+
+
+def test_hand_gain_sets_the_initial_feedback_gain_in_per_second():
+    layout = universal_layout()
+    default = make_actor("ugt-task", None, NetConfig(d_model=32, ff_dim=32, head_hidden=32, gnn_hidden=16), 1.0, layout)
+    assert float(default.kappa) == 0.0  # as trained before net.hand_gain: the gain learned from zero
+    assert default.GAIN_SCALE * float(set_gain_actor().kappa) == pytest.approx(8.0)
 
 
 @pytest.mark.parametrize("name", ["ur5", "z1"])
