@@ -3,6 +3,10 @@ same checkpoint with ``net.null_space`` false (RESULTS.md ``agnostic_followable`
 motion drives unseen arms' joints into their limits; evaluated without it, the same policies track more).
 
     .venv/bin/python benchmarks/drop_null_space.py runs/procedural/recipe_C_a11_s11-task_100000_f/multi
+
+``--hand-head-off`` (→ ``…/NAME_ponly/multi``) also zeroes the hand head's last layer: what is left is the
+learned feedback gain through each arm's Jacobian, v = k ref_err — the ablation that shows what the learned
+hand command adds to a proportional controller (RESULTS.md ``agnostic_gain``).
 """
 
 from __future__ import annotations
@@ -20,12 +24,16 @@ from structprior.files import atomic_write_text  # noqa: E402
 from tools.common import run_cli  # noqa: E402
 
 
-def drop_null_space(run: Path) -> Path:
+def drop_null_space(run: Path, hand_head_off: bool = False) -> Path:
     ck = load_checkpoint(run / CHECKPOINT_NAME)  # digest, finite values checked
     if ck["config"]["actor"] != "ugt-task":
         raise StructPriorError(f"{run} is a run of actor '{ck['config']['actor']}'; only ugt-task has a null-space motion")
     ck["config"]["net"]["null_space"] = False
-    out = run.parent.parent / f"{run.parent.name}_nonull" / run.name
+    if hand_head_off:
+        actor = ck["agent"]["actor"]
+        for key in ("hand_head.2.weight", "hand_head.2.bias"):
+            actor[key] = actor[key] * 0.0
+    out = run.parent.parent / f"{run.parent.name}_{'ponly' if hand_head_off else 'nonull'}" / run.name
     out.mkdir(parents=True, exist_ok=True)
     save_checkpoint(out / CHECKPOINT_NAME, {k: v for k, v in ck.items() if k != "digest"})
     atomic_write_text(out / "config.json", json.dumps(ck["config"], indent=1))
@@ -33,8 +41,10 @@ def drop_null_space(run: Path) -> Path:
 
 
 def _main(argv: list[str] | None = None) -> int:
-    for run in (sys.argv[1:] if argv is None else argv):
-        print(drop_null_space(Path(run)))
+    args = sys.argv[1:] if argv is None else argv
+    off = "--hand-head-off" in args
+    for run in (a for a in args if a != "--hand-head-off"):
+        print(drop_null_space(Path(run), off))
     return 0
 
 
