@@ -3,8 +3,9 @@
 ``robots/pretrained/ugt_task.pt`` is a checkpoint that holds the actor alone (no critic, replay buffer
 or optimiser state; ~1.7 MB): a ``ugt-task`` policy (the hand commanded through each arm's Jacobian)
 trained by recipe C for 100k steps on lines the arm can follow (iiwa, Panda, UR5 and 12 generated arms,
-seeds 11/11) and shipped without its null-space motion (``ship --no-null-space``), the best of five
-seeds on the validation arms (its config and results: results/agnostic_followable/, RESULTS.md).
+seeds 14/14), its hand feedback gain started at DLS's 8/s (``net.hand_gain``), and shipped without its
+null-space motion (``ship --no-null-space``), the best of five seeds on the validation arms (its config
+and results: results/agnostic_gain/, RESULTS.md ``agnostic_gain``).
 A run's robot specs pin URDF paths of the machine that trained it, so the shipped file names its
 registered training arms instead, and the first use writes a run directory with this machine's specs into the user cache
 (``$XDG_CACHE_HOME/structprior/pretrained/<digest>/``, else ``~/.cache/…``), which ``evaluate``,
