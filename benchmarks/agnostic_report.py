@@ -9,6 +9,9 @@ DLS beside, the strict ``tracked`` criterion beside the paper's success.
         --out results/agnostic_zero_shot --record
     .venv/bin/python benchmarks/agnostic_report.py --out results/agnostic_zero_shot --aggregate-only --record
 
+``--passes external`` (after the test pass, alone): the arms of robots.dh, written from published DH
+tables and in no set, on test targets — block OUT_external.
+
 Per policy, ``OUT/NAME/`` keeps the run's config.json and the two evaluation.json files
 (validation.json, test.json); checkpoints stay under runs/. The table is rebuilt from those files
 alone (tests/test_headlines.py checks the RESULTS.md block against them).
@@ -29,6 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import robots  # noqa: E402
+from robots.dh import ARMS as DH_ARMS  # noqa: E402
 from structprior.errors import StructPriorError  # noqa: E402
 from tools.common import run_cli  # noqa: E402
 
@@ -36,6 +40,10 @@ NAME = "agnostic_zero_shot"
 EPISODES = 20
 SEEN = ("iiwa", "panda", "ur5")  # the registered training arms recipe C trains on
 PASSES = {"validation": (*SEEN, *robots.VALIDATION_ARMS), "test": robots.TEST_ARMS}
+# arms no set contains, written from published DH tables (robots.dh): one report on test targets, after the
+# test pass, on its own (--passes external); evaluated from robots/dh_arms/NAME.urdf
+EXTERNAL = {"external": tuple(DH_ARMS)}
+DH_DIR = ROOT / "robots" / "dh_arms"
 TRACKED_ARM = 0.9  # an arm counts as tracked when ≥ 90 % of its episodes are (strict criterion)
 
 
@@ -47,8 +55,9 @@ def evaluate_run(run: Path, out: Path, episodes: int, passes: tuple[str, ...] = 
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(run / "config.json", dest / "config.json")
     for targets in passes:
-        arms = PASSES[targets]
-        cmd = [sys.executable, "-m", "tools.evaluate", str(run), "--episodes", str(episodes), "--targets", targets,
+        arms = [str(DH_DIR / f"{a}.urdf") for a in EXTERNAL[targets]] if targets in EXTERNAL else PASSES[targets]
+        seeds = "test" if targets in EXTERNAL else targets  # fresh targets, logged like the test pass
+        cmd = [sys.executable, "-m", "tools.evaluate", str(run), "--episodes", str(episodes), "--targets", seeds,
                "--robot", ",".join(arms), *(["--followable"] if followable else [])]  # fmt: skip
         if subprocess.run(cmd, cwd=ROOT).returncode:  # evaluate has said why, in one line
             raise StructPriorError(f"evaluating {run} on the {targets} arms failed (above); nothing of it was kept")
@@ -78,7 +87,7 @@ def table(out: Path, passes: tuple[str, ...] = tuple(PASSES)) -> str:
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]  # fmt: skip
     tally = {t: {n: [] for n in [*docs, "DLS"]} for t in passes}
     for targets in passes:
-        for arm in PASSES[targets]:
+        for arm in {**PASSES, **EXTERNAL}[targets]:
             first = docs[runs[0].name][targets]["robots"][arm]
             cells = [_cell(_metrics(docs[n][targets], arm)) for n in docs]
             cells.append(_cell(first["metrics"]["dls"]))
@@ -107,16 +116,19 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("runs", nargs="*", type=Path, help="run directories of recipe-C policies (…/multi)")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / NAME)
     ap.add_argument("--episodes", type=int, default=EPISODES)
-    ap.add_argument("--passes", nargs="+", choices=tuple(PASSES), default=tuple(PASSES),
+    ap.add_argument("--passes", nargs="+", choices=(*PASSES, *EXTERNAL), default=tuple(PASSES),
                     help="which passes to run: validation alone to choose among recipes (the test arms stay "
-                         "unseen), test alone for the final report of the chosen one")
+                         "unseen), test alone for the final report of the chosen one; external alone: the "
+                         "arms of robots.dh, on test targets, after that")
     ap.add_argument("--followable", action="store_true", help="evaluate on references the arm can follow "
                     "(evaluate --followable; DLS tracks all of them)")
     ap.add_argument("--aggregate-only", action="store_true", help="rebuild the table from OUT alone")
     ap.add_argument("--record", action="store_true",
                     help="write the table into RESULTS.md's block named as OUT (OUT_validation for --passes validation)")
     args = ap.parse_args(argv)
-    passes = tuple(t for t in PASSES if t in args.passes)
+    passes = tuple(t for t in (*PASSES, *EXTERNAL) if t in args.passes)
+    if any(t in EXTERNAL for t in passes) and len(passes) > 1:
+        raise StructPriorError("--passes external is a report of its own; run it alone")
     if not args.aggregate_only:
         if not args.runs:
             raise StructPriorError("give the run directories to evaluate, or --aggregate-only")
