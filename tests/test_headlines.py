@@ -114,7 +114,7 @@ def test_every_tuned_learner_was_evaluated_on_one_clock(name):
     assert clocks and len(set(clocks.values())) == 1 and next(iter(clocks.values())).endswith(" s"), clocks
 
 
-@pytest.mark.parametrize("name", ["agnostic_zero_shot", "agnostic_task_space", "agnostic_followable"])
+@pytest.mark.parametrize("name", ["agnostic_zero_shot", "agnostic_task_space", "agnostic_followable", "agnostic_gain"])
 def test_the_zero_shot_block_is_its_files(name):
     """benchmarks/agnostic_report.py's blocks: each table rebuilt from the committed evaluation files, each
     policy evaluated on the validation arms with validation targets and on the test arms with test targets
@@ -122,18 +122,22 @@ def test_the_zero_shot_block_is_its_files(name):
     import sys
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    from agnostic_report import PASSES, table
+    from agnostic_report import EXTERNAL, PASSES, table
 
     out = ROOT / "results" / name
     assert block(name) == (out / "table.md").read_text().rstrip("\n") == table(out).rstrip("\n")
     if (out / "validation.md").is_file():
         assert block(f"{name}_validation") == (out / "validation.md").read_text().rstrip("\n")
         assert block(f"{name}_validation") == table(out, ("validation",)).rstrip("\n")
+    if (out / "external.md").is_file():  # the DH arms, reported after the test pass
+        assert block(f"{name}_external") == (out / "external.md").read_text().rstrip("\n")
+        assert block(f"{name}_external") == table(out, ("external",)).rstrip("\n")
     for run in sorted(p for p in out.iterdir() if p.is_dir()):
         assert (run / "validation.json").is_file(), run.name
-        for targets, arms in PASSES.items():
+        for targets, arms in {**PASSES, **EXTERNAL}.items():
             if not (run / f"{targets}.json").is_file():
                 continue
             doc = json.loads((run / f"{targets}.json").read_text())
-            assert doc["targets"] == targets and set(doc["robots"]) == set(arms), (run.name, targets)
+            seeds = "test" if targets in EXTERNAL else targets
+            assert doc["targets"] == seeds and set(doc["robots"]) == set(arms), (run.name, targets)
             assert all(r["seen"] == (a in doc["trained_on"]) for a, r in doc["robots"].items())

@@ -41,6 +41,9 @@ def test_shac_run_logs_checkpoints_and_evaluates_in_pybullet(tmp_path, capsys):
     capsys.readouterr()
     assert evaluate_main([str(run), "--episodes", "1"]) == 0
     assert "rmse" in capsys.readouterr().out
+    assert json.loads((run / "evaluation.json").read_text())["followable"] is False
+    assert evaluate_main([str(run), "--episodes", "1", "--followable"]) == 0  # recorded: what was measured
+    assert json.loads((run / "evaluation.json").read_text())["followable"] is True
 
 
 def test_a_run_without_critic_fit_logs_strict_json(tmp_path):

@@ -130,7 +130,7 @@ def _main(argv: list[str] | None = None) -> int:
           f"{printable(env.cfg.trajectory)}")
     print(format_table(results))
     out = {"step": ck["step"], "robot": cfg.robot, "actor": cfg.actor, "episodes": args.episodes,
-           "targets": args.targets, "metrics": results}  # fmt: skip
+           "targets": args.targets, "followable": task.followable, "metrics": results}  # fmt: skip
     if args.stability:
         pols = ((cfg.actor, policy), ("dls", dls))
         study = {name: stability_study(env, pol, args.episodes, seed0=seed0(args)) for name, pol in pols}
