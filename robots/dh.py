@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from robots.procedural import link_xml
+
 DEG = math.pi / 180
 
 
@@ -101,15 +103,6 @@ def dh_forward(rows: tuple[DHLink, ...], q) -> np.ndarray:
     return T
 
 
-def _link(name: str, mass: float) -> str:
-    i = 0.004 * mass
-    return (f'  <link name="{name}">\n'
-            f'    <inertial><mass value="{mass:.3f}"/><origin xyz="0 0 0"/>'
-            f'<inertia ixx="{i:.5f}" iyy="{i:.5f}" izz="{i:.5f}" ixy="0" ixz="0" iyz="0"/></inertial>\n'
-            '    <visual><geometry><sphere radius="0.03"/></geometry></visual>\n'
-            '  </link>\n')  # fmt: skip
-
-
 def _origin(row: DHLink | None) -> str:
     """URDF origin of a row's fixed part Rz(offset) Tz(d) Tx(a) Rx(α): xyz = Rz(offset)(a, 0, d), rpy = (α, 0, offset)."""
     if row is None:
@@ -120,18 +113,18 @@ def _origin(row: DHLink | None) -> str:
 
 def dh_urdf(name: str, rows: tuple[DHLink, ...]) -> str:
     """The URDF text of a standard-DH revolute arm, ``base_link`` to a fixed ``tool0``."""
-    parts = [f'<?xml version="1.0"?>\n<robot name="{name}">\n', _link("base_link", 4.0)]
+    parts = [f'<?xml version="1.0"?>\n<robot name="{name}">\n', link_xml("base_link", 4.0, 0.03, collision=False)]
     parent, prev = "base_link", None
     for i, row in enumerate(rows):
         child = f"link{i + 1}"
-        parts.append(_link(child, 1.0))
+        parts.append(link_xml(child, 1.0, 0.03, collision=False))
         parts.append(f'  <joint name="joint{i + 1}" type="revolute">\n'
                      f'    <parent link="{parent}"/><child link="{child}"/>\n'
                      f'    {_origin(prev)}<axis xyz="0 0 {-1 if row.flip else 1}"/>\n'
                      f'    <limit lower="{row.lower:.6f}" upper="{row.upper:.6f}" effort="300" velocity="2.0"/>\n'
                      '  </joint>\n')  # fmt: skip
         parent, prev = child, row
-    parts.append(_link("tool0", 0.1))
+    parts.append(link_xml("tool0", 0.1, 0.03, collision=False))
     parts.append(f'  <joint name="tool0_joint" type="fixed">\n    <parent link="{parent}"/><child link="tool0"/>\n'
                  f'    {_origin(prev)}\n  </joint>\n</robot>\n')  # fmt: skip
     return "".join(parts)

@@ -34,14 +34,17 @@ TURN_P = (0.3, 0.2, 0.2, 0.15, 0.15)
 SIDE_OFFSET_P = 0.25  # chance of a sideways offset (m, up to ±0.15 before scaling)
 
 
-def _link(name: str, mass: float) -> str:
+def link_xml(name: str, mass: float, radius: float = 0.04, collision: bool = True) -> str:
+    """A URDF link: ``mass`` kg at its origin with a small isotropic inertia, a sphere to see (and to
+    collide with, unless ``collision`` is false)."""
     i = 0.004 * mass
+    sphere = f'<geometry><sphere radius="{radius:g}"/></geometry>'
     return (f'  <link name="{name}">\n'
             f'    <inertial><mass value="{mass:.3f}"/><origin xyz="0 0 0"/>'
             f'<inertia ixx="{i:.5f}" iyy="{i:.5f}" izz="{i:.5f}" ixy="0" ixz="0" iyz="0"/></inertial>\n'
-            '    <visual><geometry><sphere radius="0.04"/></geometry></visual>\n'
-            '    <collision><geometry><sphere radius="0.04"/></geometry></collision>\n'
-            '  </link>\n')  # fmt: skip
+            f'    <visual>{sphere}</visual>\n'
+            + (f'    <collision>{sphere}</collision>\n' if collision else '')
+            + '  </link>\n')  # fmt: skip
 
 
 def random_arm_urdf(
@@ -68,14 +71,14 @@ def random_arm_urdf(
     across = np.zeros(n, bool)
     if planar_share is not None:  # only then: the default draw stays the one earlier arm sets used
         across = (rng.random(n) < planar_share) & np.array([i > 0 and t == TURNS[0] for i, t in enumerate(turns)])
-    parts = [f'<?xml version="1.0"?>\n<robot name="{name}">\n', _link("base_link", 4.0)]
+    parts = [f'<?xml version="1.0"?>\n<robot name="{name}">\n', link_xml("base_link", 4.0)]
     parent = "base_link"
     for i in range(n):
         child = f"link{i + 1}"
         lim = rng.uniform(1.5, 3.0)
         rpy = " ".join(f"{a:.6f}" for a in turns[i])
         xyz = f"{lengths[i]:.4f} {side[i]:.4f} 0" if across[i] else f"0 {side[i]:.4f} {lengths[i]:.4f}"
-        parts.append(_link(child, float(rng.uniform(0.5, 3.0))))
+        parts.append(link_xml(child, float(rng.uniform(0.5, 3.0))))
         parts.append(f'  <joint name="joint{i + 1}" type="revolute">\n'
                      f'    <parent link="{parent}"/><child link="{child}"/>\n'
                      f'    <origin xyz="{xyz}" rpy="{rpy}"/><axis xyz="0 0 1"/>\n'
@@ -83,7 +86,7 @@ def random_arm_urdf(
                      f'velocity="{rng.uniform(1.5, 3.0):.3f}"/>\n'
                      '  </joint>\n')  # fmt: skip
         parent = child
-    parts.append(_link("tool0", 0.1))
+    parts.append(link_xml("tool0", 0.1))
     parts.append(f'  <joint name="tool0_joint" type="fixed">\n    <parent link="{parent}"/><child link="tool0"/>\n'
                  f'    <origin xyz="0 0 {lengths[n]:.4f}" rpy="0 0 0"/>\n  </joint>\n</robot>\n')  # fmt: skip
     return "".join(parts)
