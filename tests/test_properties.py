@@ -568,11 +568,14 @@ def net_configs(draw) -> NetConfig:
     heads = draw(st.integers(1, 64))
     d_model = heads * draw(st.integers(1, 8192 // heads))  # d_model must be a multiple of heads
     depth = {"gnn_layers", "layers"}
-    rest = {
-        f.name: draw(st.booleans() if isinstance(f.default, bool) else number(int, DEPTH if f.name in depth else WIDTH))
-        for f in fields(NetConfig)
-        if f.name not in ("heads", "d_model")
-    }
+    def value(f):
+        if isinstance(f.default, bool):
+            return st.booleans()
+        if isinstance(f.default, float):  # net.hand_gain: its own range
+            return number(float, f.metadata["allowed"])
+        return number(int, DEPTH if f.name in depth else WIDTH)
+
+    rest = {f.name: draw(value(f)) for f in fields(NetConfig) if f.name not in ("heads", "d_model")}
     return NetConfig(heads=heads, d_model=d_model, **rest)
 
 
