@@ -17,7 +17,9 @@ the last link's.
 
 from __future__ import annotations
 
+import argparse
 import math
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from robots.procedural import link_xml
+from structprior.errors import StructPriorError
 
 DEG = math.pi / 180
 
@@ -135,20 +138,29 @@ def write_dh_arms(out_dir: str | Path) -> list[Path]:
     from structprior.files import atomic_write_text
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for name, (rows, _source) in ARMS.items():
-        atomic_write_text(out / f"{name}.urdf", dh_urdf(name, rows))
-        paths.append(out / f"{name}.urdf")
+    paths = [out / f"{name}.urdf" for name in ARMS]
+    for path in paths:  # before anything is written
+        if os.path.lexists(path) and (path.is_symlink() or not path.is_file()):
+            raise StructPriorError(f"{path} exists and is not a regular file (a link, folder or pipe); remove it")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StructPriorError(f"cannot create {out}: {exc.strerror}; pick another folder") from None
+    for path, (rows, _source) in zip(paths, ARMS.values()):
+        atomic_write_text(path, dh_urdf(path.stem, rows))
     return paths
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = sys.argv[1:] if argv is None else argv
-    if len(args) != 1:
-        print("usage: python -m robots.dh OUT_DIR", file=sys.stderr)
+    p = argparse.ArgumentParser(prog="python -m robots.dh", description=__doc__.split("\n")[0])
+    p.add_argument("out", type=Path, help="folder for NAME.urdf, one per arm (robots/dh_arms holds them)")
+    args = p.parse_args(argv)
+    try:
+        paths = write_dh_arms(args.out)
+    except (StructPriorError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(",".join(str(p) for p in write_dh_arms(args[0])))
+    print(",".join(str(x) for x in paths))
     return 0
 
 

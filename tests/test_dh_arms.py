@@ -63,3 +63,19 @@ def test_the_puma_is_where_the_textbook_puts_it():
     # Corke, Robotics, Vision and Control: p560.fkine(qz) has t = (0.4521, −0.1500, 0.4318) from the
     # shoulder; the toolbox's current model adds its 0.672 m base (d1)
     assert np.allclose(dh_forward(ARMS["puma560"][0], [0.0] * 6)[:3, 3], [0.4521, -0.15005, 0.4318 + 0.672], atol=1e-4)
+
+
+def test_the_writer_refuses_a_file_for_a_folder_and_writes_through_no_link(tmp_path, capsys):
+    from robots.dh import main
+
+    afile = tmp_path / "afile"
+    afile.write_text("keep")
+    assert main([str(afile)]) == 2 and afile.read_text() == "keep"
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "cannot create" in err and "Traceback" not in err
+    out, target = tmp_path / "arms", tmp_path / "target.txt"
+    out.mkdir()
+    target.write_text("keep")
+    (out / "kr5.urdf").symlink_to(target)
+    assert main([str(out)]) == 2 and target.read_text() == "keep" and not (out / "puma560.urdf").exists()
+    assert "not a regular file" in capsys.readouterr().err
