@@ -44,6 +44,7 @@ PASSES = {"validation": (*SEEN, *robots.VALIDATION_ARMS), "test": robots.TEST_AR
 # test pass, on its own (--passes external); evaluated from robots/dh_arms/NAME.urdf
 EXTERNAL = {"external": tuple(DH_ARMS)}
 DH_DIR = ROOT / "robots" / "dh_arms"
+ARMS_OF = {**PASSES, **EXTERNAL}  # each pass's arms by name
 TRACKED_ARM = 0.9  # an arm counts as tracked when ≥ 90 % of its episodes are (strict criterion)
 
 
@@ -87,7 +88,7 @@ def table(out: Path, passes: tuple[str, ...] = tuple(PASSES)) -> str:
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]  # fmt: skip
     tally = {t: {n: [] for n in [*docs, "DLS"]} for t in passes}
     for targets in passes:
-        for arm in {**PASSES, **EXTERNAL}[targets]:
+        for arm in ARMS_OF[targets]:
             first = docs[runs[0].name][targets]["robots"][arm]
             cells = [_cell(_metrics(docs[n][targets], arm)) for n in docs]
             cells.append(_cell(first["metrics"]["dls"]))

@@ -19,15 +19,13 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from robots.procedural import link_xml
-from structprior.errors import StructPriorError
+from robots.procedural import link_xml, prepare_arm_folder, print_arm_paths
 
 DEG = math.pi / 180
 
@@ -139,13 +137,7 @@ def write_dh_arms(out_dir: str | Path) -> list[Path]:
 
     out = Path(out_dir)
     paths = [out / f"{name}.urdf" for name in ARMS]
-    for path in paths:  # before anything is written
-        if os.path.lexists(path) and (path.is_symlink() or not path.is_file()):
-            raise StructPriorError(f"{path} exists and is not a regular file (a link, folder or pipe); remove it")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise StructPriorError(f"cannot create {out}: {exc.strerror}; pick another folder") from None
+    prepare_arm_folder(out, paths)
     for path, (rows, _source) in zip(paths, ARMS.values()):
         atomic_write_text(path, dh_urdf(path.stem, rows))
     return paths
@@ -155,13 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m robots.dh", description=__doc__.split("\n")[0])
     p.add_argument("out", type=Path, help="folder for NAME.urdf, one per arm (robots/dh_arms holds them)")
     args = p.parse_args(argv)
-    try:
-        paths = write_dh_arms(args.out)
-    except (StructPriorError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(",".join(str(x) for x in paths))
-    return 0
+    return print_arm_paths(lambda: write_dh_arms(args.out))
 
 
 if __name__ == "__main__":

@@ -92,6 +92,29 @@ def random_arm_urdf(
     return "".join(parts)
 
 
+def prepare_arm_folder(out: Path, names: list[Path]) -> None:
+    """Before any arm file is written: refuse a link or non-file where one goes, then make ``out``."""
+    for path in names:
+        if os.path.lexists(path) and (path.is_symlink() or not path.is_file()):
+            raise StructPriorError(f"{path} exists and is not a regular file (a link, folder or pipe); remove it")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StructPriorError(f"cannot create {out}: {exc.strerror}; pick another folder") from None
+
+
+def print_arm_paths(write) -> int:
+    """A writer CLI's ending: the paths ``write()`` returns, comma-separated (for ``--robot``), or its
+    refusal in one line and exit code 2."""
+    try:
+        paths = write()
+    except (StructPriorError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(",".join(str(x) for x in paths))
+    return 0
+
+
 def write_random_arms(
     out_dir: str | Path, count: int, seed: int = 0, six_share: float | None = None,
     planar_share: float | None = None, reach: tuple[float, float] = REACH, overwrite: bool = False,
@@ -107,13 +130,7 @@ def write_random_arms(
         raise StructPriorError(f"--seed must be an integer between 0 and {MAX_SEED}, got {seed!r}")
     out = Path(out_dir)
     names = [out / f"rand_{seed}_{i}.urdf" for i in range(count)]
-    for path in names:  # before anything is written
-        if os.path.lexists(path) and (path.is_symlink() or not path.is_file()):
-            raise StructPriorError(f"{path} exists and is not a regular file (a link, folder or pipe); remove it")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise StructPriorError(f"cannot create {out}: {exc.strerror}; pick another folder") from None
+    prepare_arm_folder(out, names)
     paths: list[Path] = []
     draw = 0
     while len(paths) < count:
@@ -162,14 +179,8 @@ def main(argv: list[str] | None = None) -> int:
     if not 1 <= args.count <= 1000:
         print(f"--count must be between 1 and 1000, got {args.count}", file=sys.stderr)
         return 2
-    try:
-        paths = write_random_arms(args.out, args.count, args.seed, args.six_share, args.planar_share,
-                                  tuple(args.reach), overwrite=args.overwrite)
-    except (StructPriorError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(",".join(str(x) for x in paths))
-    return 0
+    return print_arm_paths(lambda: write_random_arms(args.out, args.count, args.seed, args.six_share,
+                                                     args.planar_share, tuple(args.reach), overwrite=args.overwrite))
 
 
 if __name__ == "__main__":

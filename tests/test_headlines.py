@@ -122,7 +122,7 @@ def test_the_zero_shot_block_is_its_files(name):
     import sys
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    from agnostic_report import EXTERNAL, PASSES, table
+    from agnostic_report import ARMS_OF, EXTERNAL, table
 
     out = ROOT / "results" / name
     assert block(name) == (out / "table.md").read_text().rstrip("\n") == table(out).rstrip("\n")
@@ -134,7 +134,7 @@ def test_the_zero_shot_block_is_its_files(name):
         assert block(f"{name}_external") == table(out, ("external",)).rstrip("\n")
     for run in sorted(p for p in out.iterdir() if p.is_dir()):
         assert (run / "validation.json").is_file(), run.name
-        for targets, arms in {**PASSES, **EXTERNAL}.items():
+        for targets, arms in ARMS_OF.items():
             if not (run / f"{targets}.json").is_file():
                 continue
             doc = json.loads((run / f"{targets}.json").read_text())
